@@ -1,0 +1,184 @@
+"""The command line: flags come from the option dataclasses; errors become one line and an exit code."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+from . import texture
+from .config import ExtendSpec, Options
+from .errors import DeeptilingError, InvalidParameter
+from .events import Event, StageStarted, Step, TileFinished, TileStarted
+
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line, not the usage text."""
+
+    def error(self, message: str):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _number_list(kind, name: str):
+    def parse(text: str):
+        try:
+            values = tuple(kind(v) for v in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: got {text!r}, expected comma-separated numbers") from None
+        return values
+    return parse
+
+
+def _number(kind, name: str):
+    def parse(text: str):
+        try:
+            return kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: got {text!r}, expected a number") from None
+    return parse
+
+
+_TYPES = {"str": str, "int": int, "float": float, "float | None": float,
+          "tuple[int, ...] | None": "ints", "tuple[float, float]": "floats"}
+
+
+def add_fields(parser: argparse.ArgumentParser, cls) -> None:
+    """One flag per field of dataclass `cls`, with its default, help and choices."""
+    for f in dataclasses.fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        kind = _TYPES[f.type]
+        if kind == "ints":
+            parse = _number_list(int, f.name)
+        elif kind == "floats":
+            parse = _number_list(float, f.name)
+        else:
+            parse = _number(kind, f.name) if kind is not str else str
+        default = f.default if not isinstance(f.default, tuple) else ",".join(map(str, f.default))
+        shown = "" if f.default is None else f" (default: {default})"
+        parser.add_argument(flag, dest=f.name, type=parse, default=f.default, choices=f.metadata["choices"],
+                            metavar=f.metadata["metavar"], help=f.metadata["help"] + shown)
+
+
+def build_options(cls, args: argparse.Namespace):
+    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})
+
+
+class Progress:
+    """Turns library events into tqdm bars on stderr: one bar per scale, with iteration, loss and ETA."""
+
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+        self.bar: tqdm | None = None
+
+    def __call__(self, event: Event) -> None:
+        if self.quiet:
+            return
+        if isinstance(event, StageStarted):
+            self.close()
+            h, w = event.size
+            self.bar = tqdm(total=event.iterations, unit="it", dynamic_ncols=True, file=sys.stderr,
+                            desc=f"scale {event.stage + 1}/{event.stages} ({w}x{h})")
+        elif isinstance(event, Step) and self.bar is not None:
+            self.bar.n = event.iteration
+            self.bar.set_postfix_str(f"loss {event.loss:.3e}", refresh=False)
+            self.bar.refresh()
+        elif isinstance(event, TileStarted):
+            self.close()
+            tqdm.write(f"tile {event.index + 1}/{event.tiles} at {event.box[:2]}", file=sys.stderr)
+        elif isinstance(event, TileFinished):
+            self.close()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _output_path(args: argparse.Namespace, suffix: str) -> Path:
+    if args.output is not None:
+        out = Path(args.output)
+    else:
+        source = str(args.input)
+        stem = source[len(texture.EXAMPLE_PREFIX):] if source.startswith(texture.EXAMPLE_PREFIX) \
+            else Path(source).stem
+        parent = Path(".") if source.startswith(texture.EXAMPLE_PREFIX) else Path(source).parent
+        out = parent / f"{stem}_{suffix}.png"
+    source = Path(args.input)
+    if source.exists() and out.exists() and out.resolve() == source.resolve():
+        raise InvalidParameter(f"output: {out} is the input file; choose another -o")
+    return out
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"max-pixels: got {text!r}, expected a positive integer")
+    return value
+
+
+def _common(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("input", help=f"image file, or a built-in example: "
+                                      f"{', '.join(texture.EXAMPLE_PREFIX + n for n in texture.EXAMPLES)}")
+    parser.add_argument("-o", "--output", help="output image (default: INPUT_<what>.png beside the input)")
+    parser.add_argument("--max-pixels", type=_positive_int, default=texture.DEFAULT_MAX_PIXELS,
+                        help=f"refuse larger images (decompression-bomb guard; default {texture.DEFAULT_MAX_PIXELS})")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
+    add_fields(parser, Options)
+
+
+def _run_extend(args: argparse.Namespace) -> int:
+    from .session import Session
+
+    spec = build_options(ExtendSpec, args)
+    options = build_options(Options, args)
+    out = _output_path(args, spec.direction)
+    image = texture.load(args.input, args.max_pixels)
+    progress = Progress(args.quiet)
+    try:
+        result = Session(image, options).extend(spec, progress)
+    finally:
+        progress.close()
+    texture.save(result.pixels, out)
+    if not args.quiet:
+        h, w = result.pixels.shape[:2]
+        print(f"wrote {out} ({w}x{h}); loss {result.loss:.3e} (merged), {result.tile_loss:.3e} (tile); "
+              f"{result.seconds:.1f} s")
+    return EXIT_OK
+
+
+def build_parser() -> Parser:
+    parser = Parser(prog="deeptiling", description="Grow textures tile by tile (Deep Tiling, Toulatzis & Fudos).")
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
+    extend = commands.add_parser("extend", help="merge a new tile with the texture on one side",
+                                 description="Merge a new tile with the texture on one side and synthesize it.")
+    _common(extend)
+    add_fields(extend, ExtendSpec)
+    extend.set_defaults(run=_run_extend)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except InvalidParameter as e:
+        print(f"deeptiling {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except DeeptilingError as e:
+        print(f"deeptiling {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_FAILURE
+    except KeyboardInterrupt:
+        print(f"deeptiling {args.command}: interrupted; nothing was written", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,139 @@
+"""Every option and its default, in one place. The CLI builds its flags from these fields."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+
+from .errors import invalid
+
+DIRECTIONS = ("right", "left", "up", "down")
+INITS = ("seam", "noise")
+OPTIMIZERS = ("lbfgs", "adam")
+DEVICES = ("auto", "cpu", "cuda", "mps")
+PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise invalid(name, value, f"one of {', '.join(allowed)}")
+
+
+def _check_positive(name: str, value: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise invalid(name, value, "a positive number")
+
+
+def option(default, help: str, choices: tuple[str, ...] | None = None, metavar: str | None = None):
+    """A dataclass field whose help text (the field's documentation) and choices the CLI reuses."""
+    return field(default=default, metadata={"help": help, "choices": choices, "metavar": metavar})
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """How the optimization runs, stage by stage, coarse to fine."""
+
+    optimizer: str = option("lbfgs", "optimizer", OPTIMIZERS)
+    learning_rate: float = option(1.0, "step size (L-BFGS: initial step of its line search)")
+    scales: tuple[int, ...] = option((4, 2, 1), "downsampling factor of each stage, coarse to fine")
+    iterations: tuple[int, ...] = option((150, 100, 40), "optimizer iterations of each stage")
+
+    def __post_init__(self):
+        _check_choice("optimizer", self.optimizer, OPTIMIZERS)
+        _check_positive("learning_rate", self.learning_rate)
+        if not self.scales or any(not isinstance(s, int) or s < 1 for s in self.scales):
+            raise invalid("scales", self.scales, "positive integers, e.g. 4,2,1")
+        if list(self.scales) != sorted(self.scales, reverse=True):
+            raise invalid("scales", self.scales, "coarse to fine: non-increasing, e.g. 4,2,1")
+        if len(self.iterations) != len(self.scales) or any(
+                not isinstance(n, int) or n < 1 for n in self.iterations):
+            raise invalid("iterations", self.iterations, f"{len(self.scales)} positive integers, one per scale")
+
+
+PRESETS = {
+    # Coarse-to-fine L-BFGS; the targets are recomputed at each scale. Reaches the paper's loss far sooner.
+    "fast": Schedule(),
+    # As published: Adam, lr 5e-4, 100 000 iterations at full resolution.
+    "paper": Schedule("adam", 5e-4, (1,), (100_000,)),
+}
+
+
+@dataclass(frozen=True)
+class Options:
+    """Synthesis options shared by every command."""
+
+    preset: str = option("fast", "schedule: fast (multi-scale L-BFGS) or paper (Adam as published)",
+                         tuple(PRESETS))
+    iterations: tuple[int, ...] | None = option(
+        None, "iterations per stage, overriding the preset's: one number for all stages or one per stage",
+        metavar="N[,N...]")
+    scales: tuple[int, ...] | None = option(
+        None, "downsampling factor per stage, coarse to fine, overriding the preset's", metavar="S[,S...]")
+    learning_rate: float | None = option(None, "optimizer step size, overriding the preset's")
+    time_limit: float | None = option(None, "stop after this many seconds and keep the best result so far",
+                                      metavar="SECONDS")
+    init: str = option("seam", "start of the new pixels: seam (the paper's mirror + noise) or noise", INITS)
+    alpha: float | None = option(None, "seam init attenuation per pixel; default -50 ln(0.5)/c (the paper)")
+    seed: int = option(0, "random seed; a seed repeats a run exactly on the same machine")
+    device: str = option("auto", "auto picks cuda, then mps, then cpu", DEVICES)
+    precision: str = option("auto", "auto: bf16 where the hardware has it, else fp32", PRECISIONS)
+    weights: str = option("normalized", "VGG19 weights: normalized (offline), imagenet (download) or a file",
+                          metavar="SOURCE")
+
+    def __post_init__(self):
+        _check_choice("preset", self.preset, tuple(PRESETS))
+        _check_choice("init", self.init, INITS)
+        _check_choice("precision", self.precision, PRECISIONS)
+        if self.device.split(":")[0] not in DEVICES:
+            raise invalid("device", self.device, f"one of {', '.join(DEVICES)} (or cuda:N)")
+        if self.iterations is not None and any(not isinstance(n, int) or n < 1 for n in self.iterations):
+            raise invalid("iterations", self.iterations, "positive integers")
+        for name in ("learning_rate", "time_limit", "alpha"):
+            if getattr(self, name) is not None:
+                _check_positive(name, getattr(self, name))
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise invalid("seed", self.seed, "a non-negative integer")
+        self.schedule()  # validates the overrides against the preset
+
+    def schedule(self) -> Schedule:
+        """The preset's schedule with this object's overrides applied."""
+        base = PRESETS[self.preset]
+        scales = self.scales if self.scales is not None else base.scales
+        iterations = self.iterations if self.iterations is not None else (
+            base.iterations if len(base.scales) == len(scales) else (base.iterations[-1],))
+        if len(iterations) == 1:
+            iterations = iterations * len(scales)
+        lr = self.learning_rate if self.learning_rate is not None else base.learning_rate
+        return replace(base, scales=tuple(scales), iterations=tuple(iterations), learning_rate=lr)
+
+
+@dataclass(frozen=True)
+class ExtendSpec:
+    """Where the new tile goes and how large it is."""
+
+    direction: str = option("right", "side of the original the new tile is merged on", DIRECTIONS)
+    # Along the tiling axis a factor may be any positive number; across it, at most 1: the tile then covers
+    # that fraction of the seam, from its top (left/right) or left (up/down) end, and the rest is transparent.
+    factor: tuple[float, float] = option(
+        (1.0, 1.0), "tile size as (width, height) factors of the original's; across the tiling axis at most 1",
+        metavar="W[,H]")
+
+    def __post_init__(self):
+        _check_choice("direction", self.direction, DIRECTIONS)
+        if isinstance(self.factor, (int, float)) or len(self.factor) == 1:  # one factor serves both axes
+            one = self.factor if isinstance(self.factor, (int, float)) else self.factor[0]
+            object.__setattr__(self, "factor", (one, one))
+        if len(self.factor) != 2:
+            raise invalid("factor", self.factor, "two factors, width and height")
+        for f in self.factor:
+            _check_positive("factor", f)
+        across = self.factor[1] if self.direction in ("right", "left") else self.factor[0]
+        if across > 1:
+            raise invalid("factor", self.factor,
+                          f"a factor across the tiling axis of at most 1 for direction {self.direction!r} "
+                          "(grow makes larger outputs)")
+
+
+def help_of(cls, name: str) -> dict:
+    """The metadata of field `name` of dataclass `cls`: help, choices, metavar."""
+    return next(f.metadata for f in fields(cls) if f.name == name)

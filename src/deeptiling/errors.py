@@ -1,0 +1,16 @@
+"""The one exception type that crosses the library boundary."""
+
+from __future__ import annotations
+
+
+class DeeptilingError(ValueError):
+    """A problem with the user's input or environment, with a message fit to show as it is."""
+
+
+class InvalidParameter(DeeptilingError):
+    """A parameter value outside what is allowed: a usage error."""
+
+
+def invalid(parameter: str, value: object, allowed: str) -> InvalidParameter:
+    """Build the error for a rejected parameter: it names the parameter, the value and what is allowed."""
+    return InvalidParameter(f"{parameter}: got {value!r}, expected {allowed}")

@@ -1,0 +1,54 @@
+"""Progress events the library reports through its callback. The library itself never prints."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Union
+
+
+@dataclass(frozen=True)
+class StageStarted:
+    """A scale of the coarse-to-fine schedule begins."""
+
+    stage: int  # 0-based
+    stages: int
+    scale: int  # downsampling factor; 1 is full resolution
+    size: tuple[int, int]  # (height, width) of the window at this scale
+    iterations: int
+
+
+@dataclass(frozen=True)
+class Step:
+    """One loss evaluation inside a stage."""
+
+    stage: int
+    stages: int
+    iteration: int  # optimizer iterations done in this stage
+    iterations: int
+    loss: float  # in the working precision
+    elapsed: float  # seconds since the synthesis began
+
+
+@dataclass(frozen=True)
+class TileStarted:
+    """A tile of a multi-tile job begins."""
+
+    index: int  # 0-based, in processing order
+    tiles: int
+    box: tuple[int, int, int, int]  # (x, y, width, height) in the output
+
+
+@dataclass(frozen=True)
+class TileFinished:
+    index: int
+    tiles: int
+    loss: float  # fp32 loss of the tile's window
+    seconds: float
+
+
+Event = Union[StageStarted, Step, TileStarted, TileFinished]
+Callback = Callable[[Event], None]
+
+
+def ignore(event: Event) -> None:
+    """The default callback."""

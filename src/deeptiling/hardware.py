@@ -1,0 +1,67 @@
+"""Device and precision: use what the hardware has and fall back cleanly where it lacks it."""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+
+import torch
+
+from .errors import DeeptilingError
+
+
+@dataclass(frozen=True)
+class Compute:
+    """Where and in which precision the network runs."""
+
+    device: torch.device
+    # dtype of the autocast region around the network, or None for plain fp32.
+    autocast: torch.dtype | None
+    # channels_last memory format, which oneDNN (CPU) and cuDNN run faster with bf16.
+    channels_last: bool
+
+    def network_context(self):
+        """The autocast region the encoder runs in; Gram matrices and losses are computed in fp32 outside it."""
+        if self.autocast is None:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device.type, dtype=self.autocast)
+
+    def describe(self) -> str:
+        return f"{self.device} {'bf16' if self.autocast else 'fp32'}"
+
+
+def cpu_has_bf16() -> bool:
+    """True where the CPU computes bf16 natively (AVX512-BF16 or AMX); elsewhere bf16 is emulated and slow."""
+    checks = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    return any(getattr(torch.cpu, name, lambda: False)() for name in checks)
+
+
+def pick_device(name: str) -> torch.device:
+    """"auto" picks cuda, then mps, then cpu; a named device must be present."""
+    if name == "auto":
+        if torch.cuda.is_available():
+            return torch.device("cuda")
+        if torch.backends.mps.is_available():
+            return torch.device("mps")
+        return torch.device("cpu")
+    kind = name.split(":")[0]
+    present = {"cpu": True, "cuda": torch.cuda.is_available(), "mps": torch.backends.mps.is_available()}[kind]
+    if not present:
+        raise DeeptilingError(f"device: got {name!r}, but this PyTorch build sees no {kind} device; "
+                              "use --device auto or cpu")
+    return torch.device(name)
+
+
+def resolve(device: str, precision: str) -> Compute:
+    """Turn the user's device and precision choices ("auto" included) into a Compute."""
+    dev = pick_device(device)
+    if precision == "auto":
+        if dev.type == "cuda":
+            bf16 = torch.cuda.is_bf16_supported()
+        else:
+            bf16 = dev.type == "cpu" and cpu_has_bf16()
+    else:
+        bf16 = precision == "bf16"
+    if bf16 and dev.type == "mps":
+        raise DeeptilingError("precision: bf16 autocast is not supported on mps; use --precision fp32 or auto")
+    return Compute(dev, torch.bfloat16 if bf16 else None, channels_last=bf16)

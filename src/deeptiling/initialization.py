@@ -1,0 +1,54 @@
+"""Starting values for the pixels to synthesize: white noise, or the paper's seam-removal init (eq. 3)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from scipy import ndimage
+from torch import Tensor
+
+
+def paper_alpha(extent: float) -> float:
+    """alpha = -50 ln(0.5) / c: the mirror is attenuated to 50% at 2% of the extent c (section 3)."""
+    return -50 * math.log(0.5) / extent
+
+
+def seam_weight(j: Tensor | float, alpha: float) -> Tensor:
+    """w1 = exp(-alpha j), the mirror's share at distance j from the seam (eq. 3); w2 = 1 - w1."""
+    return torch.exp(-alpha * torch.as_tensor(j, dtype=torch.float32))
+
+
+def noise_init(canvas: Tensor, known: Tensor, generator: torch.Generator) -> Tensor:
+    """The paper's first variant: uniform white noise wherever the pixel is not known."""
+    noise = torch.rand(canvas.shape, generator=generator)
+    return torch.where(known, canvas, noise)
+
+
+def mirror_about_known(canvas: Tensor, known: Tensor) -> tuple[Tensor, Tensor]:
+    """Mirror of the known pixels across their boundary, and each unknown pixel's distance j from it.
+
+    For an unknown pixel p whose nearest known pixel is q at distance d, the mirror takes the (filled) value at
+    q - (p - q)(d - 1)/d and j = d - 1. For a straight seam this is the paper's Original(i, width - 1 - j), the
+    mirror about the seam (its `width-j-i` is a typo), with j = 0 next to the seam. Any hole shape works.
+    """
+    unknown = (~known).numpy()
+    d, (qy, qx) = ndimage.distance_transform_edt(unknown, return_indices=True)
+    h, w = unknown.shape
+    py, px = np.mgrid[0:h, 0:w]
+    shrink = np.where(d > 0, (d - 1) / np.maximum(d, 1), 0.0)
+    my = np.clip(np.rint(qy - (py - qy) * shrink), 0, h - 1).astype(np.int64)
+    mx = np.clip(np.rint(qx - (px - qx) * shrink), 0, w - 1).astype(np.int64)
+    # Index through the nearest known pixel, so a mirror point that lands in the unknown region is still defined.
+    src_y, src_x = qy[my, mx], qx[my, mx]
+    mirrored = canvas[:, torch.from_numpy(src_y), torch.from_numpy(src_x)]
+    return mirrored, torch.from_numpy(np.maximum(d - 1, 0)).float()
+
+
+def seam_init(canvas: Tensor, known: Tensor, alpha: float, generator: torch.Generator) -> Tensor:
+    """Eq. (3): w1 * mirror(original) + w2 * random colour in the unknown pixels; known pixels unchanged."""
+    mirrored, j = mirror_about_known(canvas, known)
+    w1 = seam_weight(j, alpha)
+    noise = torch.rand(canvas.shape, generator=generator)
+    return torch.where(known, canvas, w1 * mirrored + (1 - w1) * noise)

@@ -1,0 +1,46 @@
+"""Layouts of the one optimization: where the known pixels sit and which pixels are synthesized."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from .config import ExtendSpec
+from .synthesis import Layout
+
+Box = tuple[int, int, int, int]  # (x, y, width, height)
+
+
+@dataclass(frozen=True)
+class Placement:
+    """A layout together with where the original and the new pixels went."""
+
+    layout: Layout
+    original: Box
+    tile: Box
+    # The exemplar's extent along the tiling axis: the paper's c in alpha = -50 ln(0.5) / c.
+    extent: int
+
+
+def tile_size(spec: ExtendSpec, height: int, width: int) -> tuple[int, int]:
+    """(height, width) of the new tile: the factors times the original's size, at least one pixel."""
+    return max(1, round(spec.factor[1] * height)), max(1, round(spec.factor[0] * width))
+
+
+def extend_layout(original: Tensor, spec: ExtendSpec) -> Placement:
+    """The paper's merged image: `original` (3, h, w) and a new tile on the side `spec.direction`."""
+    _, h, w = original.shape
+    th, tw = tile_size(spec, h, w)
+    horizontal = spec.direction in ("right", "left")
+    height, width = (h, w + tw) if horizontal else (h + th, w)
+    ox, oy, tx, ty = {"right": (0, 0, w, 0), "left": (tw, 0, 0, 0),
+                      "down": (0, 0, 0, h), "up": (0, th, 0, 0)}[spec.direction]
+    canvas = torch.zeros(3, height, width)
+    canvas[:, oy: oy + h, ox: ox + w] = original
+    known = torch.zeros(height, width, dtype=torch.bool)
+    known[oy: oy + h, ox: ox + w] = True
+    synth = torch.zeros_like(known)
+    synth[ty: ty + th, tx: tx + tw] = True
+    return Placement(Layout(canvas, known, synth), (ox, oy, w, h), (tx, ty, tw, th), w if horizontal else h)

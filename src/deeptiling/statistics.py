@@ -1,0 +1,52 @@
+"""The paper's texture statistics and loss: Gram matrices (eq. 1) and the layer-weighted Gram loss (eq. 2)."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+# The paper's layers and weights: "layer1" (relu1_1), pool1..pool4, 1/5 each.
+PAPER_LAYERS = ("relu1_1", "pool1", "pool2", "pool3", "pool4")
+PAPER_WEIGHTS = (0.2, 0.2, 0.2, 0.2, 0.2)
+
+
+def gram(features: Tensor, weights: Tensor | None = None) -> Tensor:
+    """Gram matrix of (C, H, W) features, eq. (1), divided by the number of positions.
+
+    Departure: eq. (1) sums over positions. Dividing by their number makes the Gram of the merged image
+    comparable with the original's although they have different sizes; for equal sizes eq. (2) is unchanged,
+    since its 1/vs_f^2 factor then does the same.
+
+    `weights` (H, W) in [0, 1] restricts the statistic to valid positions: G = sum_i w_i F_i F_i^T / sum_i w_i.
+    With all weights 1 it equals the plain Gram.
+    """
+    f = features.float().flatten(1)
+    if weights is None:
+        return f @ f.T / f.shape[1]
+    w = weights.float().flatten()
+    return (f * w) @ f.T / w.sum()
+
+
+def gram_loss(grams: dict[str, Tensor], targets: dict[str, Tensor],
+              layer_weights: dict[str, float]) -> Tensor:
+    """Eq. (2): sum over layers of w_l / (4 n_f^2) * sum((G_original - G_merged)^2).
+
+    The paper's 1/vs_f^2 is folded into `gram`'s division by the number of positions.
+    """
+    total = torch.zeros((), device=next(iter(grams.values())).device)
+    for layer, w in layer_weights.items():
+        n_f = grams[layer].shape[0]
+        total = total + w / (4 * n_f**2) * (grams[layer] - targets[layer]).pow(2).sum()
+    return total
+
+
+def layer_position_weights(mask: Tensor, stride: int) -> Tensor:
+    """A pixel mask (H, W) in {0, 1} brought to the grid of a layer of `stride`: 1 where its cell is all valid.
+
+    Cells that straddle invalid pixels are left out entirely, so unknown pixels never leak into a statistic
+    through average pooling. (Their influence through the 3x3 convolutions' few-pixel reach is not removed.)
+    """
+    # The network pools 2x2 with floor, so cell i covers pixels [i * stride, (i + 1) * stride).
+    cell = F.avg_pool2d(mask.float()[None, None], stride)[0, 0]
+    return (cell > 1 - 1e-6).float()

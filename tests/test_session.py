@@ -1,0 +1,102 @@
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import TINY, stripes
+from deeptiling import DeeptilingError, ExtendSpec, Session, StageStarted, Step
+from deeptiling.config import Options
+from deeptiling.synthesis import Objective
+
+
+def session(image, encoder, **overrides) -> Session:
+    return Session(image, dataclasses.replace(TINY, **overrides), encoder=encoder)
+
+
+@pytest.mark.parametrize("direction", ["right", "left", "up", "down"])
+def test_original_pixels_come_back_bit_exact(texture, encoder, direction):
+    result = session(texture, encoder).extend(ExtendSpec(direction))
+    x, y, w, h = result.original
+    assert np.array_equal(result.pixels[y: y + h, x: x + w], texture)
+    assert result.pixels.shape == ((48, 96, 3) if direction in ("right", "left") else (96, 48, 3))
+
+
+@pytest.mark.parametrize("make", [
+    lambda t: t[..., 0],  # grey
+    lambda t: (t.astype(np.uint16) * 257 + 3),  # 16-bit RGB
+    lambda t: (t[..., 0].astype(np.uint16) * 257 + 3),  # 16-bit grey
+    lambda t: np.concatenate([t, np.full(t.shape[:2] + (1,), 200, np.uint8)], axis=2),  # RGBA
+])
+def test_pixel_formats_are_kept_and_the_original_is_exact(texture, encoder, make):
+    image = make(texture)
+    result = session(image, encoder).extend(ExtendSpec("down"))
+    assert result.pixels.dtype == image.dtype
+    assert np.array_equal(result.pixels[:48].reshape(image.shape), image)
+    if image.ndim == 3 and image.shape[2] == 4:
+        assert (result.pixels[48:, :, 3] == 255).all()
+
+
+def test_partial_tile_is_transparent_beside_it(texture, encoder):
+    result = session(texture, encoder).extend(ExtendSpec("right", (1, 0.5)))
+    assert result.pixels.shape == (48, 96, 4)
+    assert (result.pixels[24:, 48:, 3] == 0).all() and (result.pixels[:24, 48:, 3] == 255).all()
+    assert (result.pixels[:, :48, 3] == 255).all()
+
+
+def test_a_seeded_run_repeats_exactly(texture, encoder):
+    a = session(texture, encoder, seed=3).extend()
+    b = session(texture, encoder, seed=3).extend()
+    c = session(texture, encoder, seed=4).extend()
+    assert np.array_equal(a.pixels, b.pixels)
+    assert not np.array_equal(a.pixels, c.pixels)
+
+
+@pytest.mark.parametrize("optimizer, lr", [("lbfgs", 1.0), ("adam", 0.05)])
+def test_the_loss_falls(texture, encoder, optimizer, lr):
+    s = session(texture, encoder, iterations=(30,))
+    s.schedule = dataclasses.replace(s.schedule, optimizer=optimizer, learning_rate=lr)
+    losses = []
+    s.extend(ExtendSpec("right"), lambda e: losses.append(e.loss) if isinstance(e, Step) else None)
+    assert min(losses[-5:]) < 0.5 * losses[0]
+
+
+def test_multi_scale_reports_each_stage_and_skips_too_small_ones(encoder):
+    image = stripes(64, 64)
+    events = []
+    # The encoder needs 32 px: scale 4 of a 64 px texture is too small and is skipped.
+    Session(image, Options(scales=(4, 2, 1), iterations=(2, 2, 2), device="cpu", precision="fp32"),
+            encoder=encoder).extend(callback=events.append)
+    stages = [e for e in events if isinstance(e, StageStarted)]
+    assert [(e.scale, e.size) for e in stages] == [(2, (32, 64)), (1, (64, 128))]
+    assert all(e.stages == 2 for e in stages)
+
+
+def test_time_limit_keeps_the_best_so_far(texture, encoder):
+    result = session(texture, encoder, iterations=(100_000,), time_limit=0.5).extend()
+    assert result.seconds < 10
+    assert np.array_equal(result.pixels[:, :48], texture)
+
+
+def test_only_the_tile_receives_gradients(texture, encoder):
+    s = session(texture, encoder)
+    from deeptiling.layouts import extend_layout
+
+    layout = extend_layout(s.exemplar, ExtendSpec("right")).layout
+    free = torch.rand(3, 48, 96, requires_grad=True)
+    Objective(layout, s.targets(1), encoder, s.compute)(free).backward()
+    assert free.grad[:, :, :48].abs().sum() == 0
+    assert free.grad[:, :, 48:].abs().sum() > 0
+
+
+def test_the_reported_losses_score_merged_image_and_tile(texture, encoder):
+    s = session(texture, encoder)
+    r = s.extend()
+    assert r.loss == pytest.approx(s.loss(r.rgb))
+    assert r.tile_loss == pytest.approx(s.loss(r.rgb[:, :, 48:]))
+    assert s.loss(s.exemplar) == pytest.approx(0.0, abs=1e-10)
+
+
+def test_too_small_an_image_names_the_minimum(encoder):
+    with pytest.raises(DeeptilingError, match=r"image: 20x30 is too small; the network needs at least 32x32"):
+        Session(stripes(30, 20), TINY, encoder=encoder)

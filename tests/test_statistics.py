@@ -1,0 +1,47 @@
+import pytest
+import torch
+
+from deeptiling.statistics import gram, gram_loss, layer_position_weights
+
+
+def test_gram_by_hand():
+    # Two channels over four positions: F = [[1, 2, 3, 4], [0, 1, 0, 1]].
+    f = torch.tensor([[1.0, 2, 3, 4], [0, 1, 0, 1]]).reshape(2, 2, 2)
+    # F F^T = [[30, 6], [6, 2]], divided by 4 positions.
+    assert torch.allclose(gram(f), torch.tensor([[7.5, 1.5], [1.5, 0.5]]))
+
+
+def test_masked_gram_is_plain_gram_when_nothing_is_masked():
+    f = torch.randn(5, 6, 7, generator=torch.Generator().manual_seed(0))
+    assert torch.allclose(gram(f, torch.ones(6, 7)), gram(f), atol=1e-6)
+
+
+def test_masked_gram_counts_only_valid_positions():
+    f = torch.tensor([[1.0, 2, 3, 4], [0, 1, 0, 1]]).reshape(2, 2, 2)
+    w = torch.tensor([[1.0, 1], [0, 0]])
+    # Positions 0 and 1 only: [[1 + 4, 0 + 2], [2, 0 + 1]] / 2.
+    assert torch.allclose(gram(f, w), torch.tensor([[2.5, 1.0], [1.0, 0.5]]))
+
+
+def test_gram_loss_by_hand():
+    # Layer a: n_f = 1, difference 2 -> 0.5 * 4 / (4 * 1) = 0.5.
+    # Layer b: n_f = 2, differences [[1, 0], [0, 1]] -> 0.25 * 2 / (4 * 4) = 1/32.
+    grams = {"a": torch.tensor([[3.0]]), "b": torch.eye(2)}
+    targets = {"a": torch.tensor([[1.0]]), "b": torch.zeros(2, 2)}
+    loss = gram_loss(grams, targets, {"a": 0.5, "b": 0.25})
+    assert loss.item() == pytest.approx(0.5 + 1 / 32)
+
+
+def test_gram_loss_is_zero_for_equal_grams():
+    g = {"x": torch.randn(3, 3)}
+    assert gram_loss(g, g, {"x": 1.0}).item() == 0.0
+
+
+def test_position_weights_keep_only_fully_valid_cells():
+    mask = torch.ones(8, 8, dtype=torch.bool)
+    mask[0, 0] = False
+    w = layer_position_weights(mask, 2)  # 2x2 cells
+    assert w[0, 0] == 0 and w.sum() == 15
+    assert torch.equal(layer_position_weights(mask, 1), mask.float())
+    # Floor, as the network pools: 9 rows at stride 4 give 2 cells.
+    assert layer_position_weights(torch.ones(9, 8, dtype=torch.bool), 4).shape == (2, 2)
