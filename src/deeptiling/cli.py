@@ -7,6 +7,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from . import texture
@@ -47,9 +48,11 @@ _TYPES = {"str": str, "int": int, "float": float, "float | None": float,
           "tuple[int, ...] | None": "ints", "tuple[float, float]": "floats"}
 
 
-def add_fields(parser: argparse.ArgumentParser, cls) -> None:
-    """One flag per field of dataclass `cls`, with its default, help and choices."""
+def add_fields(parser: argparse.ArgumentParser, cls, only: tuple[str, ...] | None = None) -> None:
+    """One flag per field of dataclass `cls` (or those named in `only`), with its default, help and choices."""
     for f in dataclasses.fields(cls):
+        if only is not None and f.name not in only:
+            continue
         flag = "--" + f.name.replace("_", "-")
         kind = _TYPES[f.type]
         if kind == "ints":
@@ -65,7 +68,7 @@ def add_fields(parser: argparse.ArgumentParser, cls) -> None:
 
 
 def build_options(cls, args: argparse.Namespace):
-    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})
+    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls) if hasattr(args, f.name)})
 
 
 class Progress:
@@ -124,14 +127,65 @@ def _positive_int(text: str) -> int:
     return value
 
 
+EXAMPLES_HELP = ", ".join(texture.EXAMPLE_PREFIX + n for n in texture.EXAMPLES)
+NETWORK_FIELDS = ("device", "precision", "weights")
+
+
 def _common(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("input", help=f"image file, or a built-in example: "
-                                      f"{', '.join(texture.EXAMPLE_PREFIX + n for n in texture.EXAMPLES)}")
+    parser.add_argument("input", help=f"image file, or a built-in example: {EXAMPLES_HELP}")
     parser.add_argument("-o", "--output", help="output image (default: INPUT_<what>.png beside the input)")
+    _max_pixels(parser)
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
+    _report_flags(parser)
+    add_fields(parser, Options)
+
+
+def _max_pixels(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-pixels", type=_positive_int, default=texture.DEFAULT_MAX_PIXELS,
                         help=f"refuse larger images (decompression-bomb guard; default {texture.DEFAULT_MAX_PIXELS})")
-    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
-    add_fields(parser, Options)
+
+
+def _report_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--report", metavar="PNG", help="write the evaluation picture here")
+    parser.add_argument("--json", action="store_true", help="print the evaluation as JSON on stdout")
+
+
+def _region(text: str) -> tuple[int, int, int, int]:
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4 or min(values[2:]) < 1:
+        raise argparse.ArgumentTypeError(f"region: got {text!r}, expected x,y,width,height in pixels")
+    return values
+
+
+def _peak_memory_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux reports KiB
+
+
+def _publish(args: argparse.Namespace, session, result: texture.Texture, evaluation) -> None:
+    """Print the evaluation (table or JSON) and write the picture, as the flags ask."""
+    from .report import render
+
+    if args.report:
+        texture.save(np.asarray(render(result.rgb(), session.exemplar, evaluation).image), args.report)
+    if args.json:
+        print(evaluation.to_json())
+    elif not getattr(args, "quiet", False) or args.command == "evaluate":
+        print(format_table(evaluation))
+
+
+def format_table(evaluation) -> str:
+    rows = [("gram", f"{evaluation.gram:.3e}"), ("swd", f"{evaluation.swd:.3e}"), ("lbp", f"{evaluation.lbp:.4f}"),
+            ("copy", f"{evaluation.copy:.3f}"), ("seam", f"{evaluation.seam_mean:.3f}"),
+            ("seam worst", f"{evaluation.seam_worst:.3f}")]
+    rows += [(f"seam {s.name}", f"{s.score:.3f}") for s in evaluation.seams]
+    if evaluation.seconds is not None:
+        rows += [("time", f"{evaluation.seconds:.1f} s"), ("peak memory", f"{evaluation.peak_memory_mb:.0f} MB")]
+    return "\n".join(f"{name:<14}{value}" for name, value in rows)
 
 
 def _run_extend(args: argparse.Namespace) -> int:
@@ -142,15 +196,34 @@ def _run_extend(args: argparse.Namespace) -> int:
     out = _output_path(args, spec.direction)
     image = texture.load(args.input, args.max_pixels)
     progress = Progress(args.quiet)
+    session = Session(image, options)
     try:
-        result = Session(image, options).extend(spec, progress)
+        result = session.extend(spec, progress)
     finally:
         progress.close()
     texture.save(result.pixels, out)
     if not args.quiet:
         h, w = result.pixels.shape[:2]
         print(f"wrote {out} ({w}x{h}); loss {result.loss:.3e} (merged), {result.tile_loss:.3e} (tile); "
-              f"{result.seconds:.1f} s")
+              f"{result.seconds:.1f} s", file=sys.stderr if args.json else sys.stdout)
+    if args.report or args.json:
+        from .evaluation import evaluate
+
+        made = texture.from_array(result.pixels)
+        evaluation = dataclasses.replace(
+            evaluate(session, made, result.original, synthesized=result.synthesized),
+            seconds=result.seconds, peak_memory_mb=_peak_memory_mb())
+        _publish(args, session, made, evaluation)
+    return EXIT_OK
+
+
+def _run_evaluate(args: argparse.Namespace) -> int:
+    from .evaluation import evaluate
+    from .session import Session
+
+    result = texture.load(args.input, args.max_pixels)
+    session = Session(texture.load(args.exemplar, args.max_pixels), build_options(Options, args))
+    _publish(args, session, result, evaluate(session, result, args.region))
     return EXIT_OK
 
 
@@ -162,6 +235,18 @@ def build_parser() -> Parser:
     _common(extend)
     add_fields(extend, ExtendSpec)
     extend.set_defaults(run=_run_extend)
+
+    evaluate = commands.add_parser("evaluate", help="score a result against its exemplar",
+                                   description="Score the synthesized part of a result against the exemplar, "
+                                               "and every seam between old and new pixels (docs/evaluate.md).")
+    evaluate.add_argument("input", help="the result to score")
+    evaluate.add_argument("--exemplar", required=True, help=f"the original texture (file or {EXAMPLES_HELP})")
+    evaluate.add_argument("--region", type=_region, metavar="X,Y,W,H",
+                          help="where the exemplar sits in the result (default: found by exact match)")
+    _max_pixels(evaluate)
+    _report_flags(evaluate)
+    add_fields(evaluate, Options, only=NETWORK_FIELDS)
+    evaluate.set_defaults(run=_run_evaluate)
     return parser
 
 

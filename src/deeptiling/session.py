@@ -32,6 +32,7 @@ class Extension:
     rgb: Tensor  # (3, H, W) float RGB of the merged image
     original: Box  # where the original sits, (x, y, width, height)
     tile: Box  # where the new tile sits
+    synthesized: np.ndarray  # (H, W) bool: the pixels that were synthesized
     loss: float  # eq. (2) of the merged image against the original, fp32
     tile_loss: float  # eq. (2) of the tile alone against the original, fp32
     seconds: float
@@ -68,19 +69,21 @@ class Session:
             self._targets[key] = {k: gram(v[0]) for k, v in features.items()}
         return self._targets[key]
 
+    def features(self, image: Tensor, layers: tuple[str, ...]) -> dict[str, Tensor]:
+        """The encoder's fp32 features of `image` (3, H, W) at `layers`, each (1, C, h, w)."""
+        with torch.no_grad():
+            return self._network(image.to(self.compute.device)[None].contiguous(), layers)
+
     def loss(self, image: Tensor, valid: Tensor | None = None) -> float:
         """Eq. (2) of `image` (3, H, W) against the exemplar, in fp32, over the `valid` pixels if given."""
         if min(image.shape[1:]) < self.encoder.min_size:
             raise DeeptilingError(f"image: {image.shape[2]}x{image.shape[1]} is too small to score; the network "
                                   f"needs at least {self.encoder.min_size} pixels a side")
-        x = image.to(self.compute.device)[None].contiguous()
-        with torch.no_grad():
-            features = self._network(x, tuple(LAYER_WEIGHTS))
-            grams = {}
-            for layer, f in features.items():
-                w = None if valid is None else layer_position_weights(valid, self.encoder.stride(layer)).to(f.device)
-                grams[layer] = gram(f[0], w)
-            return float(gram_loss(grams, self.targets(1, FP32), LAYER_WEIGHTS))
+        grams = {}
+        for layer, f in self.features(image, tuple(LAYER_WEIGHTS)).items():
+            w = None if valid is None else layer_position_weights(valid, self.encoder.stride(layer)).to(f.device)
+            grams[layer] = gram(f[0], w)
+        return float(gram_loss(grams, self.targets(1, FP32), LAYER_WEIGHTS))
 
     def synthesize(self, layout: Layout, extent: int, callback: Callback = ignore) -> Tensor:
         """Run the configured optimization on any layout; `extent` is the paper's c for the seam init."""
@@ -97,7 +100,8 @@ class Session:
         tile = rgb[:, y: y + h, x: x + w]
         tile_loss = self.loss(tile) if min(w, h) >= self.encoder.min_size else float("nan")
         pixels = compose(self.texture, rgb, placement.layout.synth.numpy(), placement.original[:2])
-        return Extension(pixels, rgb, placement.original, placement.tile, self.loss(rgb, placement.layout.valid),
+        return Extension(pixels, rgb, placement.original, placement.tile, placement.layout.synth.numpy(),
+                         self.loss(rgb, placement.layout.valid),
                          tile_loss, time.perf_counter() - start)
 
 

@@ -79,8 +79,13 @@ class Objective:
             for layer in LAYER_WEIGHTS}
 
     def image(self, free: Tensor) -> Tensor:
-        """The canvas with the synthesized pixels taken from `free`."""
-        return torch.where(self.synth, free, self.canvas)
+        """The canvas with the synthesized pixels taken from `free`.
+
+        Departure: the paper does not constrain the pixels. Here they are clamped to [0, 1] inside the
+        objective, so the loss is that of an image that can be saved: unconstrained L-BFGS left 12% of the
+        pixels out of range, and clipping them afterwards raised the loss 20-fold.
+        """
+        return torch.where(self.synth, free.clamp(0, 1), self.canvas)
 
     def __call__(self, free: Tensor) -> Tensor:
         x = self.image(free)[None]

@@ -1,0 +1,152 @@
+"""`evaluate`: how well a synthesized region matches its exemplar, and how visible its seams are."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .errors import DeeptilingError, invalid
+from .layouts import Box
+from .metrics import (SWD_LAYERS, Seam, box_seams, copy_fraction, find_exemplar, lbp_distance, seam_baseline,
+                      seam_profile, sliced_wasserstein, unit_directions)
+from .session import Session
+from .statistics import layer_position_weights
+from .texture import Texture
+
+JSON_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SeamScore:
+    name: str
+    orientation: str
+    at: int
+    start: int
+    end: int
+    score: float
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Every metric of one result; `to_json` is the documented, stable form."""
+
+    size: tuple[int, int]  # (width, height) of the result
+    exemplar_box: Box
+    gram: float
+    swd: float
+    lbp: float
+    copy: float
+    seams: tuple[SeamScore, ...]
+    seconds: float | None = None
+    peak_memory_mb: float | None = None
+    profiles: dict = field(default_factory=dict, compare=False, repr=False)  # seam name -> Tensor, for pictures
+
+    @property
+    def seam_mean(self) -> float:
+        """Length-weighted mean seam score; nan without seams."""
+        if not self.seams:
+            return float("nan")
+        lengths = np.array([s.end - s.start for s in self.seams], float)
+        return float(np.average([s.score for s in self.seams], weights=lengths))
+
+    @property
+    def seam_worst(self) -> float:
+        return max((s.score for s in self.seams), default=float("nan"))
+
+    def to_json(self) -> str:
+        data = {
+            "version": JSON_VERSION,
+            "size": list(self.size),
+            "exemplar_box": list(self.exemplar_box),
+            "metrics": {"gram": self.gram, "swd": self.swd, "lbp": self.lbp, "copy": self.copy,
+                        "seam": self.seam_mean, "seam_worst": self.seam_worst,
+                        "seconds": self.seconds, "peak_memory_mb": self.peak_memory_mb},
+            "seams": [asdict(s) for s in self.seams],
+        }
+        return json.dumps(_finite(data), indent=2, sort_keys=True)
+
+
+def _finite(value):
+    """NaN is not JSON: it becomes null."""
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    return value
+
+
+def check_region(region: Box, result: Texture, exemplar: Texture) -> Box:
+    x, y, w, h = region
+    if (w, h) != (exemplar.width, exemplar.height):
+        raise invalid("region", region, f"the exemplar's size {exemplar.width}x{exemplar.height}")
+    if x < 0 or y < 0 or x + w > result.width or y + h > result.height:
+        raise invalid("region", region, f"a box inside the {result.width}x{result.height} result")
+    return region
+
+
+def evaluate(session: Session, result: Texture, region: Box | None = None, synthesized: np.ndarray | None = None,
+             seams: list[Seam] | None = None) -> Evaluation:
+    """Score `result` against the session's exemplar.
+
+    The exemplar's box is `region` or found verbatim in `result`. The synthesized pixels are `synthesized`
+    (H, W) or every opaque pixel outside the box. The seams are `seams` or the box's sides.
+    """
+    exemplar = session.texture
+    if result.colour_channels != exemplar.colour_channels:
+        raise DeeptilingError(f"exemplar: has {exemplar.colour_channels} colour channels, the result "
+                              f"{result.colour_channels}; they must be the same kind of image")
+    if region is None:
+        box = find_exemplar(result.pixels[..., : result.colour_channels],
+                            exemplar.pixels[..., : exemplar.colour_channels])
+    else:
+        box = check_region(region, result, exemplar)
+    x, y, w, h = box
+    alpha = result.alpha()
+    valid = np.ones((result.height, result.width), bool) if alpha is None else alpha > 0
+    if synthesized is None:
+        synthesized = valid.copy()
+        synthesized[y: y + h, x: x + w] = False
+    if not synthesized.any():
+        raise DeeptilingError("result: has no synthesized pixels outside the exemplar's box")
+    rgb = result.rgb()
+    ex_rgb = session.exemplar
+    seam_list = seams if seams is not None else box_seams(box, valid)
+    scores, profiles = [], {}
+    for seam in seam_list:
+        profile = seam_profile(rgb, seam, seam_baseline(ex_rgb, seam.orientation))
+        profiles[seam.name] = profile
+        scores.append(SeamScore(seam.name, seam.orientation, seam.at, seam.start, seam.end, float(profile.mean())))
+    mask = torch.from_numpy(synthesized)
+    return Evaluation(
+        size=(result.width, result.height), exemplar_box=box,
+        gram=session.loss(rgb, mask), swd=swd(session, rgb, mask), lbp=lbp_distance(
+            _grey(rgb), synthesized, _grey(ex_rgb)),
+        copy=copy_fraction(rgb, synthesized, ex_rgb), seams=tuple(scores), profiles=profiles)
+
+
+def _grey(rgb: Tensor) -> np.ndarray:
+    return (rgb.mean(0).numpy() * 255).astype(np.uint8)
+
+
+def swd(session: Session, rgb: Tensor, mask: Tensor) -> float:
+    """Mean over SWD_LAYERS of the sliced Wasserstein distance between the features of the `mask` positions
+    of `rgb` and those of the exemplar (fp32)."""
+    with torch.no_grad():
+        ours = session.features(rgb, SWD_LAYERS)
+        theirs = session.features(session.exemplar, SWD_LAYERS)
+    distances = []
+    for layer in SWD_LAYERS:
+        inside = layer_position_weights(mask, session.encoder.stride(layer)).flatten() > 0
+        a = ours[layer][0].flatten(1).T[inside.to(ours[layer].device)].cpu()
+        b = theirs[layer][0].flatten(1).T.cpu()
+        if len(a) == 0:
+            raise DeeptilingError("result: the synthesized region is too thin to score at "
+                                  f"{layer} ({session.encoder.stride(layer)} px cells)")
+        distances.append(sliced_wasserstein(a, b, unit_directions(a.shape[1])))
+    return float(np.mean(distances))

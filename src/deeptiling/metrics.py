@@ -1,0 +1,164 @@
+"""Quality metrics of a synthesized region against its exemplar (defined in docs/evaluate.md)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .errors import DeeptilingError
+
+SWD_LAYERS = ("relu1_1", "relu2_1", "relu3_1", "relu4_1")
+LBP_SETTINGS = ((8, 1), (16, 2))
+COPY_PATCH = 8
+# A patch counts as copied when its RMS difference to some exemplar patch is at most this (RGB in [0, 1]).
+COPY_TOLERANCE = 2 / 255
+COPY_SAMPLES = 1024
+
+
+@dataclass(frozen=True)
+class Seam:
+    """A straight line where known pixels meet synthesized ones."""
+
+    orientation: str  # "vertical": between columns at-1 and at; "horizontal": between rows at-1 and at
+    at: int
+    start: int  # first row (vertical) or column (horizontal) along the seam
+    end: int  # one past the last
+    name: str = ""
+
+
+def find_exemplar(result: np.ndarray, exemplar: np.ndarray) -> tuple[int, int, int, int]:
+    """(x, y, w, h) of the place where `exemplar`'s colour pixels appear verbatim in `result`."""
+    h, w = exemplar.shape[:2]
+    big_h, big_w = result.shape[:2]
+    if h > big_h or w > big_w:
+        raise DeeptilingError(f"exemplar: {w}x{h} is larger than the result's {big_w}x{big_h}")
+    first = exemplar[0, 0]
+    candidates = np.argwhere((result[: big_h - h + 1, : big_w - w + 1] == first).all(axis=2))
+    for y, x in candidates:
+        if np.array_equal(result[y, x: x + w], exemplar[0]) and np.array_equal(result[y: y + h, x: x + w],
+                                                                                 exemplar):
+            return int(x), int(y), w, h
+    raise DeeptilingError("exemplar: not found verbatim in the result; pass --region x,y,w,h to say where it is")
+
+
+def box_seams(box: tuple[int, int, int, int], valid: np.ndarray) -> list[Seam]:
+    """The seams along the sides of `box` that border other valid pixels of an (H, W) image."""
+    x, y, w, h = box
+    big_h, big_w = valid.shape
+    seams = []
+    if x > 0 and valid[y: y + h, x - 1].any():
+        seams.append(Seam("vertical", x, y, y + h, "left"))
+    if x + w < big_w and valid[y: y + h, x + w].any():
+        seams.append(Seam("vertical", x + w, y, y + h, "right"))
+    if y > 0 and valid[y - 1, x: x + w].any():
+        seams.append(Seam("horizontal", y, x, x + w, "top"))
+    if y + h < big_h and valid[y + h, x: x + w].any():
+        seams.append(Seam("horizontal", y + h, x, x + w, "bottom"))
+    return seams
+
+
+def _pair_differences(rgb: Tensor, orientation: str) -> Tensor:
+    """Mean absolute colour difference of every pair of neighbouring columns (vertical) or rows, per pixel."""
+    if orientation == "vertical":
+        return (rgb[:, :, 1:] - rgb[:, :, :-1]).abs().mean(0)  # (H, W-1): pair (x-1, x) at index x-1
+    return (rgb[:, 1:] - rgb[:, :-1]).abs().mean(0)  # (H-1, W)
+
+
+def seam_profile(rgb: Tensor, seam: Seam, baseline: float) -> Tensor:
+    """The local discontinuity along `seam`: |difference across it| per pixel, divided by `baseline`."""
+    d = _pair_differences(rgb, seam.orientation)
+    line = d[seam.start: seam.end, seam.at - 1] if seam.orientation == "vertical" else \
+        d[seam.at - 1, seam.start: seam.end]
+    return line / baseline
+
+
+def seam_baseline(exemplar: Tensor, orientation: str) -> float:
+    """The exemplar's own mean difference between neighbouring columns (vertical) or rows (horizontal)."""
+    return float(_pair_differences(exemplar, orientation).mean())
+
+
+def seam_score(rgb: Tensor, seam: Seam, exemplar: Tensor) -> float:
+    """Mean discontinuity across the seam relative to the exemplar's interior: 1.0 is as smooth as the texture."""
+    return float(seam_profile(rgb, seam, seam_baseline(exemplar, seam.orientation)).mean())
+
+
+def sliced_wasserstein(a: Tensor, b: Tensor, directions: Tensor) -> float:
+    """Squared sliced 2-Wasserstein distance between point sets a (N, C) and b (M, C).
+
+    Both are projected on the unit `directions` (K, C); the sorted projections are compared at matching
+    quantiles (the larger set is resampled to the smaller's count by linear interpolation).
+    """
+    pa, _ = (a @ directions.T).sort(dim=0)
+    pb, _ = (b @ directions.T).sort(dim=0)
+    n = min(len(pa), len(pb))
+    return float((_quantiles(pa, n) - _quantiles(pb, n)).pow(2).mean())
+
+
+def _quantiles(sorted_values: Tensor, n: int) -> Tensor:
+    if len(sorted_values) == n:
+        return sorted_values
+    position = torch.linspace(0, len(sorted_values) - 1, n)
+    low = position.floor().long()
+    high = position.ceil().long()
+    frac = (position - low)[:, None]
+    return sorted_values[low] * (1 - frac) + sorted_values[high] * frac
+
+
+def unit_directions(channels: int, seed: int = 0) -> Tensor:
+    """A fixed, seeded set of `channels` unit vectors in R^channels."""
+    d = torch.randn(channels, channels, generator=torch.Generator().manual_seed(seed))
+    return d / d.norm(dim=1, keepdim=True)
+
+
+def lbp_histogram(grey: np.ndarray, mask: np.ndarray, points: int, radius: int) -> np.ndarray:
+    """Normalized histogram of uniform local binary patterns (P, R) of `grey` over the `mask` pixels."""
+    from skimage.feature import local_binary_pattern  # deferred: slow to import
+
+    codes = local_binary_pattern(grey, points, radius, method="uniform")[mask]
+    hist = np.bincount(codes.astype(np.int64), minlength=points + 2).astype(np.float64)
+    return hist / max(hist.sum(), 1)
+
+
+def chi_square(p: np.ndarray, q: np.ndarray) -> float:
+    """χ² distance 0.5 * sum (p - q)^2 / (p + q) between two normalized histograms; 0 to 1."""
+    total = p + q
+    nz = total > 0
+    return float(0.5 * ((p[nz] - q[nz]) ** 2 / total[nz]).sum())
+
+
+def lbp_distance(grey: np.ndarray, mask: np.ndarray, exemplar_grey: np.ndarray) -> float:
+    """Mean over (P, R) in LBP_SETTINGS of the χ² distance of uniform LBP histograms."""
+    full = np.ones(exemplar_grey.shape, bool)
+    return float(np.mean([chi_square(lbp_histogram(grey, mask, p, r), lbp_histogram(exemplar_grey, full, p, r))
+                          for p, r in LBP_SETTINGS]))
+
+
+def patches(rgb: Tensor, size: int) -> Tensor:
+    """Every size x size patch of (3, H, W) as rows of a ((H-size+1)*(W-size+1), 3*size*size) matrix."""
+    return rgb[None].unfold(2, size, 1).unfold(3, size, 1)[0].permute(1, 2, 0, 3, 4).reshape(
+        -1, rgb.shape[0] * size * size)
+
+
+def copy_fraction(rgb: Tensor, mask: np.ndarray, exemplar: Tensor, seed: int = 0) -> float:
+    """Fraction of synthesized pixels whose 8x8 neighbourhood (the pixel at its top-left) is a near-verbatim
+    copy of some exemplar patch: RMS difference at most COPY_TOLERANCE. Estimated on up to COPY_SAMPLES
+    seeded random pixels whose neighbourhood lies wholly in the synthesized region."""
+    k = COPY_PATCH
+    inside = torch.from_numpy(mask).float()[None, None]
+    whole = torch.nn.functional.avg_pool2d(inside, k, stride=1)[0, 0] > 1 - 1e-6
+    candidates = whole.flatten().nonzero()[:, 0]
+    if len(candidates) == 0:
+        return float("nan")
+    g = torch.Generator().manual_seed(seed)
+    chosen = candidates[torch.randperm(len(candidates), generator=g)[:COPY_SAMPLES]]
+    query = patches(rgb, k)[chosen]
+    query_sq = query.pow(2).sum(1, keepdim=True)
+    best = torch.full((len(query),), float("inf"))
+    for chunk in patches(exemplar, k).split(16384):  # squared distances |q|^2 - 2 q.b + |b|^2, by chunks
+        d = query_sq - 2 * query @ chunk.T + chunk.pow(2).sum(1)
+        best = torch.minimum(best, d.min(1).values)
+    rms = best.clamp_min(0).div(query.shape[1]).sqrt()
+    return float((rms <= COPY_TOLERANCE).float().mean())
