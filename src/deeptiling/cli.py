@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import shutil
 import sys
 from pathlib import Path
 
@@ -11,7 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from . import texture
-from .config import ExtendSpec, Options
+from .config import ExtendSpec, FillSpec, GrowSpec, Options
 from .errors import DeeptilingError, InvalidParameter
 from .events import Event, StageStarted, Step, TileFinished, TileStarted
 
@@ -44,8 +45,21 @@ def _number(kind, name: str):
     return parse
 
 
-_TYPES = {"str": str, "int": int, "float": float, "float | None": float,
-          "tuple[int, ...] | None": "ints", "tuple[float, float]": "floats"}
+def _dimensions(name: str):
+    def parse(text: str):
+        try:
+            values = tuple(int(v) for v in text.lower().split("x"))
+        except ValueError:
+            values = ()
+        if len(values) not in (1, 2):
+            raise argparse.ArgumentTypeError(f"{name}: got {text!r}, expected WIDTHxHEIGHT, e.g. 1024x512")
+        return values if len(values) == 2 else values * 2
+    return parse
+
+
+_TYPES = {"str": str, "int": int, "float": float, "float | None": float, "bool": bool,
+          "tuple[int, ...] | None": "ints", "tuple[float, float]": "floats",
+          "tuple[int, int]": "dimensions", "tuple[int, int] | None": "dimensions"}
 
 
 def add_fields(parser: argparse.ArgumentParser, cls, only: tuple[str, ...] | None = None) -> None:
@@ -55,13 +69,15 @@ def add_fields(parser: argparse.ArgumentParser, cls, only: tuple[str, ...] | Non
             continue
         flag = "--" + f.name.replace("_", "-")
         kind = _TYPES[f.type]
-        if kind == "ints":
-            parse = _number_list(int, f.name)
-        elif kind == "floats":
-            parse = _number_list(float, f.name)
+        if kind is bool:
+            parser.add_argument(flag, dest=f.name, action="store_true", help=f.metadata["help"])
+            continue
+        parse = {"ints": _number_list(int, f.name), "floats": _number_list(float, f.name),
+                 "dimensions": _dimensions(f.name), str: str}.get(kind) or _number(kind, f.name)
+        if isinstance(f.default, tuple):
+            default = ("x" if kind == "dimensions" else ",").join(map(str, f.default))
         else:
-            parse = _number(kind, f.name) if kind is not str else str
-        default = f.default if not isinstance(f.default, tuple) else ",".join(map(str, f.default))
+            default = f.default
         shown = "" if f.default is None else f" (default: {default})"
         parser.add_argument(flag, dest=f.name, type=parse, default=f.default, choices=f.metadata["choices"],
                             metavar=f.metadata["metavar"], help=f.metadata["help"] + shown)
@@ -72,34 +88,45 @@ def build_options(cls, args: argparse.Namespace):
 
 
 class Progress:
-    """Turns library events into tqdm bars on stderr: one bar per scale, with iteration, loss and ETA."""
+    """Turns library events into tqdm bars on stderr: one bar per scale (iteration, loss, ETA), or for jobs of
+    many tiles one bar of tiles with the current scale, iteration and loss beside it."""
 
     def __init__(self, quiet: bool):
         self.quiet = quiet
         self.bar: tqdm | None = None
+        self.tiles: tqdm | None = None
+        self.stage = ""
 
     def __call__(self, event: Event) -> None:
         if self.quiet:
             return
-        if isinstance(event, StageStarted):
-            self.close()
+        if isinstance(event, TileStarted):
+            if self.tiles is None:
+                self.tiles = tqdm(total=event.tiles, initial=event.index, unit="tile", desc="tiles",
+                                  dynamic_ncols=True, file=sys.stderr)
+        elif isinstance(event, TileFinished) and self.tiles is not None:
+            self.tiles.update(1)
+        elif isinstance(event, StageStarted):
             h, w = event.size
-            self.bar = tqdm(total=event.iterations, unit="it", dynamic_ncols=True, file=sys.stderr,
-                            desc=f"scale {event.stage + 1}/{event.stages} ({w}x{h})")
-        elif isinstance(event, Step) and self.bar is not None:
-            self.bar.n = event.iteration
-            self.bar.set_postfix_str(f"loss {event.loss:.3e}", refresh=False)
-            self.bar.refresh()
-        elif isinstance(event, TileStarted):
-            self.close()
-            tqdm.write(f"tile {event.index + 1}/{event.tiles} at {event.box[:2]}", file=sys.stderr)
-        elif isinstance(event, TileFinished):
-            self.close()
+            self.stage = f"scale {event.stage + 1}/{event.stages} ({w}x{h})"
+            if self.tiles is None:
+                self.close()
+                self.bar = tqdm(total=event.iterations, unit="it", dynamic_ncols=True, file=sys.stderr,
+                                desc=self.stage)
+        elif isinstance(event, Step):
+            if self.tiles is not None:
+                self.tiles.set_postfix_str(f"{self.stage} it {event.iteration}/{event.iterations} "
+                                           f"loss {event.loss:.3e}")
+            elif self.bar is not None:
+                self.bar.n = event.iteration
+                self.bar.set_postfix_str(f"loss {event.loss:.3e}", refresh=False)
+                self.bar.refresh()
 
     def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
+        for bar in (self.bar, self.tiles):
+            if bar is not None:
+                bar.close()
+        self.bar = self.tiles = None
 
 
 def _output_path(args: argparse.Namespace, suffix: str) -> Path:
@@ -185,7 +212,8 @@ def format_table(evaluation) -> str:
     rows += [(f"seam {s.name}", f"{s.score:.3f}") for s in evaluation.seams]
     if evaluation.seconds is not None:
         rows += [("time", f"{evaluation.seconds:.1f} s"), ("peak memory", f"{evaluation.peak_memory_mb:.0f} MB")]
-    return "\n".join(f"{name:<14}{value}" for name, value in rows)
+    width = max(len(name) for name, _ in rows) + 2
+    return "\n".join(f"{name:<{width}}{value}" for name, value in rows)
 
 
 def _run_extend(args: argparse.Namespace) -> int:
@@ -227,6 +255,100 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _state_directory(out: Path) -> Path:
+    """Where a grow or fill keeps its canvas and progress: beside the output, removed once it is written."""
+    return out.parent / f"{out.name}.deeptiling"
+
+
+def _tiled_flags(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the unfinished run whose state is beside the output (OUTPUT.deeptiling/)")
+
+
+def _finish_tiled(args, session, result, out: Path, directory: Path) -> int:
+    from .tiling import Canvas, write_output
+
+    write_output(Canvas(directory), out)
+    shutil.rmtree(directory)
+    if not args.quiet:
+        h, w = result.pixels.shape[:2]
+        print(f"wrote {out} ({w}x{h}, {len(result.tiles)} tiles); {result.seconds:.1f} s",
+              file=sys.stderr if args.json else sys.stdout)
+    if args.report or args.json:
+        _evaluate_tiled(args, session, out, result)
+    return EXIT_OK
+
+
+def _evaluate_tiled(args, session, out: Path, result) -> None:
+    from .evaluation import evaluate
+    from .metrics import grid_seams
+
+    made = texture.load(out, None)
+    synthesized = np.zeros(result.pixels.shape[:2], bool)
+    for x, y, w, h in result.tiles:
+        synthesized[y: y + h, x: x + w] = True
+    if result.exemplar is not None:
+        x, y, w, h = result.exemplar
+        synthesized[y: y + h, x: x + w] = False
+    seams = grid_seams(result.tiles, result.exemplar, synthesized)
+    evaluation = dataclasses.replace(
+        evaluate(session, made, result.exemplar, synthesized=synthesized, seams=seams),
+        seconds=result.seconds, peak_memory_mb=_peak_memory_mb())
+    _publish(args, session, made, evaluation)
+
+
+def _run_grow(args: argparse.Namespace) -> int:
+    from .session import Session
+
+    spec = build_options(GrowSpec, args)
+    options = build_options(Options, args)
+    out = _output_path(args, "grown")
+    session = Session(texture.load(args.input, args.max_pixels), options)
+    directory = _state_directory(out)
+    progress = Progress(args.quiet)
+    try:
+        result = session.grow(spec, directory, args.resume, progress)
+    finally:
+        progress.close()
+    return _finish_tiled(args, session, result, out, directory)
+
+
+def _run_fill(args: argparse.Namespace) -> int:
+    from .session import Session
+
+    spec = build_options(FillSpec, args)
+    options = build_options(Options, args)
+    out = _output_path(args, "filled")
+    image = texture.load(args.input, args.max_pixels)
+    missing = _missing(args, image, spec)
+    if args.exemplar:
+        session = Session(texture.load(args.exemplar, args.max_pixels), options)
+    else:
+        session = Session(image, options, known=~missing)
+    directory = _state_directory(out)
+    progress = Progress(args.quiet)
+    try:
+        result = session.fill(image, missing, spec, directory, args.resume, progress)
+    finally:
+        progress.close()
+    return _finish_tiled(args, session, result, out, directory)
+
+
+def _missing(args, image: texture.Texture, spec: FillSpec) -> np.ndarray:
+    """The pixels to fill: white in --mask (black with --invert-mask), else the transparent ones."""
+    if args.mask:
+        mask = texture.load(args.mask, args.max_pixels)
+        if (mask.width, mask.height) != (image.width, image.height):
+            raise InvalidParameter(f"mask: got {mask.width}x{mask.height}, expected the image's size "
+                                   f"{image.width}x{image.height}")
+        white = mask.rgb().mean(0).numpy() >= 0.5
+        return ~white if spec.invert_mask else white
+    alpha = image.alpha()
+    if alpha is None:
+        raise InvalidParameter(f"mask: {args.input} has no alpha channel; pass --mask to say what is missing")
+    return alpha < image.opaque  # anything not fully opaque: feathered hole edges are missing too
+
+
 def build_parser() -> Parser:
     parser = Parser(prog="deeptiling", description="Grow textures tile by tile (Deep Tiling, Toulatzis & Fudos).")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
@@ -235,6 +357,24 @@ def build_parser() -> Parser:
     _common(extend)
     add_fields(extend, ExtendSpec)
     extend.set_defaults(run=_run_extend)
+
+    grow = commands.add_parser("grow", help="grow the texture to any size, tile by tile",
+                               description="Grow the texture to any size, one tile at a time, in memory bounded "
+                                           "by one tile (docs/grow-and-fill.md).")
+    _common(grow)
+    add_fields(grow, GrowSpec)
+    _tiled_flags(grow)
+    grow.set_defaults(run=_run_grow)
+
+    fill = commands.add_parser("fill", help="fill missing regions (a mask, or transparent pixels)",
+                               description="Fill the missing pixels of an image: white in --mask, or transparent "
+                                           "ones. Known pixels stay bit-exact (docs/grow-and-fill.md).")
+    _common(fill)
+    fill.add_argument("--mask", help="mask image of the input's size: white (>= 50%% grey) = missing")
+    fill.add_argument("--exemplar", help="learn the texture from this image, not the input's known part")
+    add_fields(fill, FillSpec)
+    _tiled_flags(fill)
+    fill.set_defaults(run=_run_fill)
 
     evaluate = commands.add_parser("evaluate", help="score a result against its exemplar",
                                    description="Score the synthesized part of a result against the exemplar, "

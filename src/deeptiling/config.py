@@ -14,6 +14,11 @@ DEVICES = ("auto", "cpu", "cuda", "mps")
 PRECISIONS = ("auto", "fp32", "bf16")
 
 
+# Where the exemplar sits in a grown output, as fractions of the free space left of and above it.
+ANCHORS = {"top-left": (0, 0), "top": (0.5, 0), "top-right": (1, 0), "left": (0, 0.5), "center": (0.5, 0.5),
+           "right": (1, 0.5), "bottom-left": (0, 1), "bottom": (0.5, 1), "bottom-right": (1, 1)}
+
+
 def _check_choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
     if value not in allowed:
         raise invalid(name, value, f"one of {', '.join(allowed)}")
@@ -72,6 +77,9 @@ class Options:
     learning_rate: float | None = option(None, "optimizer step size, overriding the preset's")
     time_limit: float | None = option(None, "stop after this many seconds and keep the best result so far",
                                       metavar="SECONDS")
+    region_weight: float = option(
+        1.0, "weight of matching the new pixels' own statistics besides the merged image's (0: the paper's)",
+        metavar="W")
     init: str = option("seam", "start of the new pixels: seam (the paper's mirror + noise) or noise", INITS)
     alpha: float | None = option(None, "seam init attenuation per pixel; default -50 ln(0.5)/c (the paper)")
     seed: int = option(0, "random seed; a seed repeats a run exactly on the same machine")
@@ -88,6 +96,9 @@ class Options:
             raise invalid("device", self.device, f"one of {', '.join(DEVICES)} (or cuda:N)")
         if self.iterations is not None and any(not isinstance(n, int) or n < 1 for n in self.iterations):
             raise invalid("iterations", self.iterations, "positive integers")
+        if isinstance(self.region_weight, bool) or not isinstance(self.region_weight, (int, float)) \
+                or not math.isfinite(self.region_weight) or self.region_weight < 0:
+            raise invalid("region_weight", self.region_weight, "a number >= 0")
         for name in ("learning_rate", "time_limit", "alpha"):
             if getattr(self, name) is not None:
                 _check_positive(name, getattr(self, name))
@@ -137,3 +148,49 @@ class ExtendSpec:
 def help_of(cls, name: str) -> dict:
     """The metadata of field `name` of dataclass `cls`: help, choices, metavar."""
     return next(f.metadata for f in fields(cls) if f.name == name)
+
+
+def _check_pair(name: str, value, allowed: str) -> tuple[int, int]:
+    if isinstance(value, int):
+        value = (value, value)
+    if len(value) == 1:
+        value = (value[0], value[0])
+    if len(value) != 2 or any(isinstance(v, bool) or not isinstance(v, int) or v < 1 for v in value):
+        raise invalid(name, value, allowed)
+    return tuple(value)
+
+
+@dataclass(frozen=True)
+class GrowSpec:
+    """The output of `grow` and how it is cut into tiles."""
+
+    size: tuple[int, int] = option((1024, 1024), "output size, width x height", metavar="WxH")
+    anchor: str = option("top-left", "where the exemplar sits in the output", tuple(ANCHORS))
+    # Tiles are synthesized one at a time, each with the known pixels around it as context.
+    tile: tuple[int, int] | None = option(None, "tile size, width x height (default: the exemplar's size)",
+                                          metavar="WxH")
+
+    def __post_init__(self):
+        object.__setattr__(self, "size", _check_pair("size", self.size, "WIDTHxHEIGHT, positive integers"))
+        _check_choice("anchor", self.anchor, tuple(ANCHORS))
+        if self.tile is not None:
+            object.__setattr__(self, "tile", _check_pair("tile", self.tile, "WIDTHxHEIGHT, positive integers"))
+            if min(self.tile) < 16:
+                raise invalid("tile", self.tile, "at least 16x16 pixels")
+
+
+@dataclass(frozen=True)
+class FillSpec:
+    """How `fill` reads its mask and cuts the holes into tiles."""
+
+    # With a mask image: pixels at least half white are missing. With alpha: pixels not fully opaque.
+    invert_mask: bool = option(False, "missing pixels are black in the mask rather than white")
+    tile: tuple[int, int] | None = option(
+        None, "tile size, width x height (default: the hole's bounding box up to 384x384, else 256x256)",
+        metavar="WxH")
+
+    def __post_init__(self):
+        if self.tile is not None:
+            object.__setattr__(self, "tile", _check_pair("tile", self.tile, "WIDTHxHEIGHT, positive integers"))
+            if min(self.tile) < 16:
+                raise invalid("tile", self.tile, "at least 16x16 pixels")

@@ -162,3 +162,18 @@ def copy_fraction(rgb: Tensor, mask: np.ndarray, exemplar: Tensor, seed: int = 0
         best = torch.minimum(best, d.min(1).values)
     rms = best.clamp_min(0).div(query.shape[1]).sqrt()
     return float((rms <= COPY_TOLERANCE).float().mean())
+
+
+def grid_seams(tiles, exemplar_box, synthesized: np.ndarray) -> list[Seam]:
+    """Every side shared by two cells of a tiled result (its tiles and the exemplar's box), each named after
+    the tile it belongs to, where at least one side of it was synthesized."""
+    cells = list(tiles) + ([exemplar_box] if exemplar_box is not None else [])
+    height, width = synthesized.shape
+    seams = []
+    for i, (x, y, w, h) in enumerate(cells):
+        name = f"tile {i}" if i < len(tiles) else "exemplar"
+        if x + w < width and (synthesized[y: y + h, x + w - 1].any() or synthesized[y: y + h, x + w].any()):
+            seams.append(Seam("vertical", x + w, y, y + h, f"{name} right"))
+        if y + h < height and (synthesized[y + h - 1, x: x + w].any() or synthesized[y + h, x: x + w].any()):
+            seams.append(Seam("horizontal", y + h, x, x + w, f"{name} bottom"))
+    return seams

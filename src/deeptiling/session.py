@@ -2,26 +2,32 @@
 
 from __future__ import annotations
 
+import dataclasses
+import tempfile
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from .config import ExtendSpec, Options
+from . import tiling
+from .config import ANCHORS, ExtendSpec, FillSpec, GrowSpec, Options
 from .encoder import Encoder
-from .errors import DeeptilingError
+from .errors import DeeptilingError, invalid
 from .events import Callback, ignore
 from .hardware import Compute, resolve
 from .initialization import paper_alpha
 from .layouts import Box, extend_layout
 from .statistics import gram, gram_loss, layer_position_weights
-from .synthesis import LAYER_WEIGHTS, Layout, downsample, synthesize
+from .synthesis import LAYER_WEIGHTS, Layout, covered, downsample, synthesize
 from .texture import Texture, compose, from_array
 from .weights import load_weights
 
 FP32 = Compute(torch.device("cpu"), None, False)
+FILL_TILE = (256, 256)
+FILL_ONE_WINDOW = 384
 
 
 @dataclass(frozen=True)
@@ -38,12 +44,24 @@ class Extension:
     seconds: float
 
 
+@dataclass(frozen=True)
+class Tiled:
+    """The result of `Session.grow` and `Session.fill`."""
+
+    pixels: np.ndarray  # (H, W, C) in the input's pixel format; memory-mapped when a directory was given
+    tiles: tuple[Box, ...]  # in the order they were synthesized
+    exemplar: Box | None  # where the exemplar sits in the output (grow), else None
+    seconds: float
+
+
 class Session:
     """The encoder, the exemplar and its Gram targets per scale."""
 
     def __init__(self, exemplar: Texture | np.ndarray, options: Options = Options(),
-                 encoder: Encoder | None = None):
+                 encoder: Encoder | None = None, known: np.ndarray | None = None):
+        """`known` (H, W) bool restricts the exemplar to those pixels (fill learns from an image's known part)."""
         self.texture = exemplar if isinstance(exemplar, Texture) else from_array(exemplar)
+        self.known = None if known is None else torch.from_numpy(np.asarray(known, bool))
         self.options = options
         self.schedule = options.schedule()
         self.compute = resolve(options.device, options.precision)
@@ -52,6 +70,10 @@ class Session:
             m = self.encoder.min_size
             raise DeeptilingError(f"image: {self.texture.width}x{self.texture.height} is too small; the network "
                                   f"needs at least {m}x{m} pixels (pool4 must keep 2x2 positions)")
+        if self.known is not None and layer_position_weights(self.known, self.encoder.stride("pool4")).sum() == 0:
+            s = self.encoder.stride("pool4")
+            raise DeeptilingError(f"exemplar: too little known texture; it needs at least one fully known {s}x{s} "
+                                  "block (pass another image with --exemplar)")
         self.exemplar = self.texture.rgb()
         self._targets: dict[tuple[int, bool], dict[str, Tensor]] = {}
         memory_format = torch.channels_last if self.compute.channels_last else torch.contiguous_format
@@ -64,9 +86,13 @@ class Session:
         if key not in self._targets:
             size = (self.texture.height // scale, self.texture.width // scale)
             image = downsample(self.exemplar, size).to(self.compute.device)[None]
+            known = None if self.known is None else covered(self.known, size)
             with torch.no_grad(), compute.network_context():
                 features = self._network(image, tuple(LAYER_WEIGHTS))
-            self._targets[key] = {k: gram(v[0]) for k, v in features.items()}
+            self._targets[key] = {
+                k: gram(v[0], None if known is None else
+                        layer_position_weights(known, self.encoder.stride(k)).to(v.device))
+                for k, v in features.items()}
         return self._targets[key]
 
     def features(self, image: Tensor, layers: tuple[str, ...]) -> dict[str, Tensor]:
@@ -88,8 +114,21 @@ class Session:
     def synthesize(self, layout: Layout, extent: int, callback: Callback = ignore) -> Tensor:
         """Run the configured optimization on any layout; `extent` is the paper's c for the seam init."""
         alpha = self.options.alpha if self.options.alpha is not None else paper_alpha(extent)
-        return synthesize(layout, self.targets, self._network, self.compute, self.schedule, self.options.init,
-                          alpha, self.options.seed, callback, self.options.time_limit)
+        stages = [(s, n) for s, n in zip(self.schedule.scales, self.schedule.iterations) if self._usable(s)]
+        schedule = dataclasses.replace(self.schedule, scales=tuple(s for s, _ in stages),
+                                       iterations=tuple(n for _, n in stages))
+        return synthesize(layout, self.targets, self._network, self.compute, schedule, self.options.init,
+                          alpha, self.options.seed, callback, self.options.time_limit, self.options.region_weight)
+
+    def _usable(self, scale: int) -> bool:
+        """Whether the exemplar still has statistics at every layer when downsampled by `scale`."""
+        if scale == 1:
+            return True
+        size = (self.texture.height // scale, self.texture.width // scale)
+        if min(size) < self.encoder.min_size:
+            return False
+        return self.known is None or bool(
+            layer_position_weights(covered(self.known, size), self.encoder.stride("pool4")).sum() > 0)
 
     def extend(self, spec: ExtendSpec = ExtendSpec(), callback: Callback = ignore) -> Extension:
         """Merge a new tile with the original on one side and synthesize it (the paper's deep tiling)."""
@@ -103,6 +142,81 @@ class Session:
         return Extension(pixels, rgb, placement.original, placement.tile, placement.layout.synth.numpy(),
                          self.loss(rgb, placement.layout.valid),
                          tile_loss, time.perf_counter() - start)
+
+
+    def grow(self, spec: GrowSpec = GrowSpec(), directory: Path | None = None, resume: bool = False,
+             callback: Callback = ignore) -> Tiled:
+        """Grow the exemplar to `spec.size`, tile by tile, each tile beside ones already known.
+
+        The canvas lives in `directory` (a temporary one if None), which also makes the run resumable.
+        """
+        width, height = spec.size
+        ew, eh = self.texture.width, self.texture.height
+        if width < ew or height < eh:
+            raise invalid("size", f"{width}x{height}", f"at least the exemplar's {ew}x{eh}")
+        fx, fy = ANCHORS[spec.anchor]
+        box = (round((width - ew) * fx), round((height - eh) * fy), ew, eh)
+        tile = spec.tile or (ew, eh)
+        cells = [t for t in tiling.grid((width, height), tile, box[:2]) if not _inside(t, box)]
+        tiles = tiling.grow_order(cells, box)
+
+        def prepare(d: Path) -> tiling.Canvas:
+            canvas = tiling.Canvas.create(d, (height, width, self.texture.pixels.shape[2]), self.texture.pixels.dtype)
+            canvas.write(box, self.texture.pixels, np.ones((eh, ew), bool))
+            return canvas
+
+        fingerprint = {"command": "grow", "options": dataclasses.asdict(self.options),
+                       "spec": dataclasses.asdict(spec), "exemplar": tiling.digest(self.texture.pixels)}
+        return self._tiled(directory, resume, fingerprint, tiles, prepare, box, min(ew, eh), self.texture, callback)
+
+    def fill(self, image: Texture, missing: np.ndarray, spec: FillSpec = FillSpec(), directory: Path | None = None,
+             resume: bool = False, callback: Callback = ignore) -> Tiled:
+        """Synthesize the `missing` (H, W) pixels of `image`; the others come back bit-exact."""
+        if missing.shape != (image.height, image.width):
+            raise invalid("mask", f"{missing.shape[1]}x{missing.shape[0]}", f"the image's size {image.width}x{image.height}")
+        if not missing.any():
+            raise DeeptilingError("mask: nothing to fill; no pixel is marked missing")
+        if missing.all() and self.known is not None:
+            raise DeeptilingError("mask: every pixel is missing, so there is nothing to learn from; "
+                                  "pass an exemplar with --exemplar")
+        rows, cols = np.nonzero(missing)
+        hole = (int(cols.min()), int(rows.min()), int(cols.max() - cols.min() + 1), int(rows.max() - rows.min() + 1))
+        # A hole that fits in one tile is filled in one window; larger ones in a grid from its corner.
+        tile = spec.tile or (hole[2:] if max(hole[2:]) <= FILL_ONE_WINDOW else FILL_TILE)
+        tiles = tiling.fill_order(
+            [t for t in tiling.grid((image.width, image.height), tile, hole[:2])
+             if missing[t[1]: t[1] + t[3], t[0]: t[0] + t[2]].any()], ~missing)
+
+        def prepare(d: Path) -> tiling.Canvas:
+            canvas = tiling.Canvas.create(d, image.pixels.shape, image.pixels.dtype)
+            canvas.write((0, 0, image.width, image.height), image.pixels, ~missing)
+            return canvas
+
+        fingerprint = {"command": "fill", "options": dataclasses.asdict(self.options),
+                       "spec": dataclasses.asdict(spec), "image": tiling.digest(image.pixels, missing),
+                       "exemplar": tiling.digest(self.texture.pixels, None if self.known is None else self.known.numpy())}
+        extent = min(self.texture.width, self.texture.height)
+        return self._tiled(directory, resume, fingerprint, tiles, prepare, None, extent, image, callback)
+
+    def _tiled(self, directory, resume, fingerprint, tiles, prepare, box, extent, like, callback) -> Tiled:
+        start = time.perf_counter()
+
+        def run(d: Path) -> np.ndarray:
+            canvas, state = tiling.open_job(d, fingerprint, resume, len(tiles), prepare)
+            tiling.run_tiles(self, canvas, tiles, state, d, extent, like, callback)
+            return np.load(canvas.pixels_path, mmap_mode="r")
+
+        if directory is not None:
+            pixels = run(Path(directory))
+        else:
+            with tempfile.TemporaryDirectory(prefix="deeptiling-") as d:
+                pixels = np.array(run(Path(d)))
+        return Tiled(pixels, tuple(tiles), box, time.perf_counter() - start)
+
+
+def _inside(tile: Box, box: Box) -> bool:
+    return (box[0] <= tile[0] and box[1] <= tile[1] and tile[0] + tile[2] <= box[0] + box[2]
+            and tile[1] + tile[3] <= box[1] + box[3])
 
 
 def extend(image: Texture | np.ndarray, direction: str = ExtendSpec.direction,

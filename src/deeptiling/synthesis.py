@@ -43,8 +43,8 @@ class Layout:
         if scale == 1:
             return self
         size = (self.size[0] // scale, self.size[1] // scale)
-        known = _covered(self.known, size)
-        valid = _covered(self.valid, size)
+        known = covered(self.known, size)
+        valid = covered(self.valid, size)
         return Layout(downsample(self.canvas, size), known, valid & ~known)
 
 
@@ -55,7 +55,8 @@ def downsample(image: Tensor, size: tuple[int, int]) -> Tensor:
     return F.interpolate(image[None], size=size, mode="area")[0]
 
 
-def _covered(mask: Tensor, size: tuple[int, int]) -> Tensor:
+def covered(mask: Tensor, size: tuple[int, int]) -> Tensor:
+    """Downsample a pixel mask to `size`: a coarse pixel is set only if all of it was."""
     return downsample(mask.float()[None], size)[0] > 1 - 1e-6
 
 
@@ -66,8 +67,10 @@ class _Deadline(Exception):
 class Objective:
     """Eq. (2) of a layout's canvas, with the synthesized pixels as the free variable."""
 
-    def __init__(self, layout: Layout, targets: dict[str, Tensor], encoder: Encoder, compute: Compute):
+    def __init__(self, layout: Layout, targets: dict[str, Tensor], encoder: Encoder, compute: Compute,
+                 region_weight: float = 0.0):
         self.layout = layout
+        self.region_weight = region_weight
         self.targets = targets
         self.encoder = encoder
         self.compute = compute
@@ -77,6 +80,16 @@ class Objective:
         self.position_weights = {
             layer: layer_position_weights(layout.valid, encoder.stride(layer)).to(device)
             for layer in LAYER_WEIGHTS}
+        # Departure: the paper matches the merged image's statistics only. Where the new pixels are a small
+        # part of the window (fills, grown tiles with context on several sides) that term barely sees them,
+        # so a second term matches the statistics of the synthesized positions alone, at the layers where
+        # they fill whole cells.
+        self.region_weights = {}
+        if region_weight > 0:
+            for layer in LAYER_WEIGHTS:
+                w = layer_position_weights(layout.synth, encoder.stride(layer)).to(device)
+                if w.sum() > 0:
+                    self.region_weights[layer] = w
 
     def image(self, free: Tensor) -> Tensor:
         """The canvas with the synthesized pixels taken from `free`.
@@ -94,7 +107,12 @@ class Objective:
         with self.compute.network_context():
             features = self.encoder(x, tuple(LAYER_WEIGHTS))
         grams = {layer: gram(features[layer][0], self.position_weights[layer]) for layer in LAYER_WEIGHTS}
-        return gram_loss(grams, self.targets, LAYER_WEIGHTS)
+        loss = gram_loss(grams, self.targets, LAYER_WEIGHTS)
+        if self.region_weights:
+            region = {layer: gram(features[layer][0], w) for layer, w in self.region_weights.items()}
+            loss = loss + self.region_weight * gram_loss(
+                region, self.targets, {layer: LAYER_WEIGHTS[layer] for layer in region})
+        return loss
 
 
 def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator) -> Tensor:
@@ -106,7 +124,7 @@ def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator)
 
 def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, schedule: Schedule,
                init: str, alpha: float, seed: int, callback: Callback,
-               time_limit: float | None = None) -> Tensor:
+               time_limit: float | None = None, region_weight: float = 0.0) -> Tensor:
     """Optimize `layout`'s synthesized pixels coarse to fine; returns the full-resolution canvas.
 
     `targets_at(scale)` gives the exemplar's Gram matrices at that downsampling factor. Stages whose canvas
@@ -127,7 +145,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         else:
             free = F.interpolate(current[None], size=stage.size, mode="bilinear", align_corners=False)[0]
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
-        objective = Objective(stage, targets_at(scale), encoder, compute)
+        objective = Objective(stage, targets_at(scale), encoder, compute, region_weight)
         if deadline is None or time.perf_counter() < deadline:
             free = _optimize(objective, free.to(compute.device), schedule, iterations,
                              lambda it, loss: callback(Step(index, len(stages), it, iterations, loss,

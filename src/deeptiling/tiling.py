@@ -1,0 +1,250 @@
+"""Grow and fill: many windows of the one optimization, tile by tile, on a canvas kept on disk.
+
+Each tile is synthesized in a window: the tile plus MARGIN pixels of context on every side, clipped to the
+canvas (the paper's "union of all other tiles surrounding the missing part"). Memory is bounded by one window;
+the canvas and its known-pixel mask live in .npy files that are mapped only for each window's read and write.
+A run killed at any moment resumes from those files (see `State`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy import ndimage
+
+from .errors import DeeptilingError
+from .events import Callback, TileFinished, TileStarted
+from .layouts import Box
+from .synthesis import Layout
+from .texture import Texture
+
+# Context around each tile. pool4's receptive field is 124 px; 128 covers it and keeps windows aligned to
+# pool4's 16 px cells.
+MARGIN = 128
+STATE_VERSION = 1
+
+
+def grid(size: tuple[int, int], tile: tuple[int, int], origin: tuple[int, int]) -> list[Box]:
+    """Tiles of `tile` (w, h) covering a canvas of `size` (w, h), aligned so that a corner falls on `origin`."""
+    (width, height), (tw, th), (ox, oy) = size, tile, origin
+    xs = sorted({0, *range(ox % tw, width, tw)})
+    ys = sorted({0, *range(oy % th, height, th)})
+    return [(x, y, min(nx, width) - x, min(ny, height) - y)
+            for y, ny in zip(ys, ys[1:] + [height]) for x, nx in zip(xs, xs[1:] + [width])]
+
+
+def box_distance(a: Box, b: Box) -> float:
+    """Euclidean gap between two boxes; 0 when they touch or overlap."""
+    dx = max(b[0] - (a[0] + a[2]), a[0] - (b[0] + b[2]), 0)
+    dy = max(b[1] - (a[1] + a[3]), a[1] - (b[1] + b[3]), 0)
+    return float(np.hypot(dx, dy))
+
+
+def grow_order(tiles: list[Box], exemplar: Box) -> list[Box]:
+    """A wavefront from the exemplar: nearest tiles first, those beside it before those at its corners."""
+    def key(t: Box):
+        cx, cy = t[0] + t[2] / 2, t[1] + t[3] / 2
+        ex, ey = exemplar[0] + exemplar[2] / 2, exemplar[1] + exemplar[3] / 2
+        return box_distance(t, exemplar), abs(cx - ex) + abs(cy - ey), t[1], t[0]
+    return sorted(tiles, key=key)
+
+
+def fill_order(tiles: list[Box], known: np.ndarray) -> list[Box]:
+    """Border inward: tiles whose missing pixels are nearest the known ones first."""
+    distance = ndimage.distance_transform_edt(~known)
+
+    def key(t: Box):
+        inside = distance[t[1]: t[1] + t[3], t[0]: t[0] + t[2]]
+        return float(inside[inside > 0].min()), t[1], t[0]
+    return sorted(tiles, key=key)
+
+
+def window_of(tile: Box, size: tuple[int, int], margin: int = MARGIN) -> Box:
+    x, y, w, h = tile
+    x0, y0 = max(0, x - margin), max(0, y - margin)
+    x1, y1 = min(size[0], x + w + margin), min(size[1], y + h + margin)
+    return x0, y0, x1 - x0, y1 - y0
+
+
+class Canvas:
+    """The output's pixels and known mask in two .npy files, mapped only while a box is read or written."""
+
+    def __init__(self, directory: Path):
+        self.pixels_path = directory / "canvas.npy"
+        self.known_path = directory / "known.npy"
+
+    @classmethod
+    def create(cls, directory: Path, shape: tuple[int, int, int], dtype) -> "Canvas":
+        canvas = cls(directory)
+        np.lib.format.open_memmap(canvas.pixels_path, mode="w+", dtype=dtype, shape=shape).flush()
+        np.lib.format.open_memmap(canvas.known_path, mode="w+", dtype=np.bool_, shape=shape[:2]).flush()
+        return canvas
+
+    def read(self, box: Box) -> tuple[np.ndarray, np.ndarray]:
+        x, y, w, h = box
+        pixels = np.load(self.pixels_path, mmap_mode="r")
+        known = np.load(self.known_path, mmap_mode="r")
+        return np.array(pixels[y: y + h, x: x + w]), np.array(known[y: y + h, x: x + w])
+
+    def write(self, box: Box, pixels: np.ndarray, known: np.ndarray) -> None:
+        """Pixels first, flushed, then the known mask: a kill in between only loses this box's work."""
+        x, y, w, h = box
+        for path, value in ((self.pixels_path, pixels), (self.known_path, known)):
+            target = np.load(path, mmap_mode="r+")
+            target[y: y + h, x: x + w] = value
+            target.flush()
+            del target
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return np.load(self.pixels_path, mmap_mode="r").shape
+
+    def rows(self, step: int):
+        """The pixels in bands of `step` rows, each mapped only while it is read."""
+        height = self.shape[0]
+        for y in range(0, height, step):
+            pixels = np.load(self.pixels_path, mmap_mode="r")
+            yield np.array(pixels[y: y + step])
+            del pixels
+
+
+@dataclass(frozen=True)
+class State:
+    """What a resumable run writes beside its output: the job's fingerprint and how many tiles are done."""
+
+    fingerprint: dict
+    tiles: int
+    done: int = 0
+
+    @staticmethod
+    def path(directory: Path) -> Path:
+        return directory / "state.json"
+
+    def save(self, directory: Path) -> None:
+        tmp = directory / "state.json.part"
+        tmp.write_text(json.dumps({"version": STATE_VERSION, **asdict(self)}, indent=1, sort_keys=True))
+        os.replace(tmp, self.path(directory))
+
+    @classmethod
+    def load(cls, directory: Path) -> "State":
+        try:
+            data = json.loads(cls.path(directory).read_text())
+            return cls(data["fingerprint"], data["tiles"], data["done"])
+        except (OSError, ValueError, KeyError) as e:
+            raise DeeptilingError(f"resume: {cls.path(directory)} is unreadable ({e}); delete "
+                                  f"{directory} to start over") from None
+
+
+def digest(*arrays: np.ndarray | None) -> str:
+    h = hashlib.sha256()
+    for a in arrays:
+        if a is not None:
+            h.update(str(a.shape).encode() + str(a.dtype).encode())
+            h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def differences(old: dict, new: dict) -> list[str]:
+    return [f"{k} (was {old.get(k)!r}, now {new.get(k)!r})" for k in sorted(set(old) | set(new))
+            if old.get(k) != new.get(k)]
+
+
+def open_job(directory: Path, fingerprint: dict, resume: bool, tiles: int, prepare) -> tuple[Canvas, State]:
+    """Start a job in `directory`, or with `resume` continue the one there if its fingerprint matches.
+
+    `prepare(canvas)` fills a new canvas with its known pixels.
+    """
+    fingerprint = json.loads(json.dumps(fingerprint))  # as it will read back from JSON
+    if State.path(directory).exists():
+        if not resume:
+            raise DeeptilingError(f"resume: {directory} holds an unfinished run; pass --resume to continue it, "
+                                  "or delete the directory to start over")
+        state = State.load(directory)
+        changed = differences(state.fingerprint, fingerprint)
+        if changed:
+            raise DeeptilingError(f"resume: the options differ from the run in {directory}: {'; '.join(changed)}")
+        return Canvas(directory), state
+    directory.mkdir(parents=True, exist_ok=True)
+    canvas = prepare(directory)
+    state = State(fingerprint, tiles)
+    state.save(directory)
+    return canvas, state
+
+
+def run_tiles(session, canvas: Canvas, tiles: list[Box], state: State, directory: Path, extent: int,
+              like: Texture, callback: Callback) -> None:
+    """Synthesize every tile not done yet, in order, saving the state after each."""
+    height, width = canvas.shape[:2]
+    cc = like.colour_channels
+    alpha = canvas.shape[2] > cc
+    for index in range(state.done, len(tiles)):
+        tile = tiles[index]
+        start = time.perf_counter()
+        callback(TileStarted(index, len(tiles), tile))
+        window = window_of(tile, (width, height))
+        pixels, known = canvas.read(window)
+        x0, y0 = window[0], window[1]
+        x, y, w, h = tile
+        synth = np.zeros_like(known)
+        synth[y - y0: y - y0 + h, x - x0: x - x0 + w] = True
+        synth &= ~known
+        loss = float("nan")
+        if synth.any():
+            layout = Layout(Texture(pixels, like.value_range).rgb(), torch.from_numpy(known),
+                            torch.from_numpy(synth))
+            rgb = session.synthesize(layout, extent)
+            pixels[..., :cc][synth] = like.encode(rgb)[synth]
+            if alpha:
+                pixels[..., -1][synth] = like.opaque
+            loss = session.loss(rgb, layout.valid)
+            inside = (slice(y - y0, y - y0 + h), slice(x - x0, x - x0 + w))
+            canvas.write(tile, pixels[inside], (known | synth)[inside])
+        state = State(state.fingerprint, state.tiles, index + 1)
+        state.save(directory)
+        callback(TileFinished(index, len(tiles), loss, time.perf_counter() - start))
+
+
+# PNG is written from one array in memory; past this many pixels the output must be a (tiled, streamed) TIFF.
+PNG_MAX_PIXELS = 8192 * 8192
+TIFF_TILE = 256
+
+
+def write_output(canvas: Canvas, path: Path) -> None:
+    """Write the canvas atomically: a tiled TIFF streamed band by band, or any Pillow format from memory."""
+    from .texture import save
+
+    height, width, channels = canvas.shape
+    if path.suffix.lower() not in (".tif", ".tiff"):
+        if height * width > PNG_MAX_PIXELS:
+            raise DeeptilingError(f"output: {width}x{height} is over {PNG_MAX_PIXELS} pixels, too large for "
+                                  f"{path.suffix or 'this format'} in bounded memory; write a .tif instead")
+        save(np.concatenate(list(canvas.rows(TIFF_TILE))), path)
+        return
+    import tifffile
+
+    def tiles():
+        for band in canvas.rows(TIFF_TILE):
+            padded = np.zeros((TIFF_TILE, -(-width // TIFF_TILE) * TIFF_TILE, channels), band.dtype)
+            padded[: band.shape[0], :width] = band
+            for x in range(0, width, TIFF_TILE):
+                yield padded[:, x: x + TIFF_TILE]
+
+    if not path.parent.is_dir():
+        raise DeeptilingError(f"output: directory {path.parent} does not exist")
+    tmp = path.parent / f".{path.name}.part"
+    try:
+        tifffile.imwrite(tmp, tiles(), shape=(height, width, channels), dtype=np.load(
+            canvas.pixels_path, mmap_mode="r").dtype, tile=(TIFF_TILE, TIFF_TILE),
+            photometric="minisblack" if channels <= 2 else "rgb", compression="zlib",
+            extrasamples=("unassalpha",) if channels in (2, 4) else None)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

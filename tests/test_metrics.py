@@ -1,0 +1,131 @@
+import re
+
+import numpy as np
+import pytest
+import torch
+from scipy import ndimage
+
+from conftest import TINY, stripes
+from deeptiling import DeeptilingError, Session, from_array
+from deeptiling.metrics import (Seam, box_seams, chi_square, copy_fraction, find_exemplar, lbp_distance,
+                                seam_score, sliced_wasserstein, unit_directions)
+from deeptiling.evaluation import evaluate, swd
+
+
+def smooth_field(height: int, width: int, seed: int = 0) -> np.ndarray:
+    """A seamless stationary colour texture: blurred noise, uint8."""
+    rng = np.random.default_rng(seed)
+    field = ndimage.gaussian_filter(rng.standard_normal((height, width, 3)), (2, 2, 0))
+    field = (field - field.min()) / (field.max() - field.min())
+    return (field * 255).astype(np.uint8)
+
+
+def test_identical_images_score_zero(encoder):
+    image = stripes(48, 48)
+    s = Session(image, TINY, encoder=encoder)
+    everything = torch.ones(48, 48, dtype=torch.bool)
+    assert s.loss(s.exemplar, everything) == pytest.approx(0, abs=1e-12)
+    assert swd(s, s.exemplar, everything) == pytest.approx(0, abs=1e-12)
+    grey = image.mean(2).astype(np.uint8)
+    assert lbp_distance(grey, np.ones((48, 48), bool), grey) == 0
+
+
+def test_different_images_score_above_zero(encoder):
+    s = Session(stripes(48, 48), TINY, encoder=encoder)
+    other = from_array(smooth_field(48, 48)).rgb()
+    everything = torch.ones(48, 48, dtype=torch.bool)
+    assert s.loss(other, everything) > 1e-6 and swd(s, other, everything) > 1e-6
+    grey = stripes(48, 48).mean(2).astype(np.uint8)
+    assert lbp_distance(smooth_field(48, 48).mean(2).astype(np.uint8), np.ones((48, 48), bool), grey) > 0.01
+
+
+def test_hard_cut_between_two_textures_is_a_visible_seam():
+    a, b = smooth_field(128, 64, seed=1), stripes(128, 64, seed=2)
+    cut = from_array(np.concatenate([a, b], axis=1)).rgb()
+    assert seam_score(cut, Seam("vertical", 64, 0, 128), from_array(a).rgb()) > 3
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_seamless_texture_split_in_two_scores_about_one(seed):
+    whole = smooth_field(512, 128, seed=seed)
+    rgb = from_array(whole).rgb()
+    left = from_array(whole[:, :64]).rgb()
+    assert 0.8 < seam_score(rgb, Seam("vertical", 64, 0, 512), left) < 1.25
+    top = from_array(whole[:256]).rgb()
+    assert 0.8 < seam_score(rgb, Seam("horizontal", 256, 0, 128), top) < 1.25
+
+
+def test_a_verbatim_copy_is_detected_and_noise_is_not():
+    ex = stripes(48, 48)
+    copied = from_array(np.concatenate([ex, ex], axis=1)).rgb()
+    mask = np.zeros((48, 96), bool)
+    mask[:, 48:] = True
+    exemplar = from_array(ex).rgb()
+    assert copy_fraction(copied, mask, exemplar) == 1.0
+    noise = from_array(np.concatenate([ex, smooth_field(48, 48)], axis=1)).rgb()
+    assert copy_fraction(noise, mask, exemplar) == 0.0
+
+
+def test_find_exemplar_and_its_errors():
+    ex = stripes(40, 40)
+    big = np.zeros((60, 100, 3), np.uint8)
+    big[10:50, 55:95] = ex
+    assert find_exemplar(big, ex) == (55, 10, 40, 40)
+    with pytest.raises(DeeptilingError, match="not found verbatim in the result; pass --region"):
+        find_exemplar(np.zeros((60, 100, 3), np.uint8) + 1, ex)
+    with pytest.raises(DeeptilingError, match="exemplar: 40x40 is larger than the result's 30x30"):
+        find_exemplar(np.zeros((30, 30, 3), np.uint8), ex)
+
+
+def test_box_seams_are_the_sides_bordering_valid_pixels():
+    valid = np.ones((100, 100), bool)
+    names = [s.name for s in box_seams((20, 30, 40, 40), valid)]
+    assert names == ["left", "right", "top", "bottom"]
+    assert [s.name for s in box_seams((0, 0, 50, 100), valid)] == ["right"]
+    seam = box_seams((0, 0, 50, 100), valid)[0]
+    assert (seam.orientation, seam.at, seam.start, seam.end) == ("vertical", 50, 0, 100)
+    valid[:, 50:] = False
+    assert box_seams((0, 0, 50, 100), valid) == []
+
+
+def test_sliced_wasserstein_by_hand():
+    one = torch.tensor([[1.0]])
+    assert sliced_wasserstein(torch.tensor([[0.0], [1.0]]), torch.tensor([[1.0], [2.0]]), one) == 1.0
+    # Unequal counts: [0, 1, 2] resampled to 2 quantiles is [0, 2]; against [0, 2] that is 0.
+    assert sliced_wasserstein(torch.tensor([[0.0], [1.0], [2.0]]), torch.tensor([[2.0], [0.0]]), one) == 0.0
+    d = unit_directions(5)
+    assert d.shape == (5, 5) and torch.allclose(d.norm(dim=1), torch.ones(5))
+    assert torch.equal(d, unit_directions(5))
+
+
+def test_chi_square_by_hand():
+    assert chi_square(np.array([1.0, 0]), np.array([0.0, 1])) == 1.0
+    assert chi_square(np.array([0.5, 0.5]), np.array([0.5, 0.5])) == 0.0
+    assert chi_square(np.array([0.75, 0.25]), np.array([0.25, 0.75])) == pytest.approx(0.25)
+
+
+def test_evaluate_finds_the_box_and_scores_the_seam(encoder):
+    ex = smooth_field(64, 64, seed=3)
+    s = Session(ex, TINY, encoder=encoder)
+    result = from_array(np.concatenate([ex, stripes(64, 64)], axis=1))
+    e = evaluate(s, result)
+    assert e.exemplar_box == (0, 0, 64, 64) and e.size == (128, 64)
+    assert [x.name for x in e.seams] == ["right"] and e.seams[0].score > 3
+    assert e.gram > 0 and e.swd > 0 and e.lbp > 0 and e.copy == 0
+
+
+@pytest.mark.parametrize("region, message", [
+    ((100, 0, 64, 64), "region: got (100, 0, 64, 64), expected a box inside the 128x64 result"),
+    ((0, 0, 32, 64), "region: got (0, 0, 32, 64), expected the exemplar's size 64x64"),
+])
+def test_evaluate_rejects_bad_regions(encoder, region, message):
+    ex = smooth_field(64, 64)
+    s = Session(ex, TINY, encoder=encoder)
+    with pytest.raises(DeeptilingError, match=re.escape(message)):
+        evaluate(s, from_array(np.concatenate([ex, ex], axis=1)), region)
+
+
+def test_evaluate_needs_synthesized_pixels(encoder):
+    ex = smooth_field(64, 64)
+    with pytest.raises(DeeptilingError, match="no synthesized pixels"):
+        evaluate(Session(ex, TINY, encoder=encoder), from_array(ex))
