@@ -1,10 +1,13 @@
-"""Benchmark: `fast` against `paper` for the same wall-clock budget, on real textures.
+"""Extend benchmarks on real textures, each texture center-cropped to a square of --size (alpha dropped).
 
-    .venv/bin/python benchmarks/extend.py [--textures ../shared/textures] [--size 256] [--directions right]
+    .venv/bin/python benchmarks/extend.py compare   # fast vs paper for the same wall-clock budget (right)
+    .venv/bin/python benchmarks/extend.py seams     # fast in all four directions, seam fix off and on
+    .venv/bin/python benchmarks/extend.py alpha     # seam against the seam init's alpha, fix off
 
-Each texture is center-cropped to a square of --size (or its largest square, if smaller), alpha dropped.
-Every run is its own process, so that peak RSS is that run's. `paper` gets the seconds `fast` took on the same
-texture. Prints a Markdown table per run and the medians, with the metrics of `deeptiling evaluate`.
+Every run is its own process, so that peak RSS is that run's. In `compare`, `paper` gets the seconds `fast`
+took on the same texture. In `seams`, one optimization serves both columns: the seam fix is the last step of
+synthesis (`poisson.seam_correction` on the optimized canvas), so it is applied to the same canvas the "off"
+column scores, exactly as the default does it. Prints Markdown tables with the `deeptiling evaluate` metrics.
 """
 
 from __future__ import annotations
@@ -15,95 +18,170 @@ import resource
 import statistics
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 SKIP = ("mask", "bricks")  # the inpainting mask, and the texture with a hole (a fill benchmark)
-COLUMNS = ("seconds", "peak_rss_mb", "loss", "tile_loss", "gram", "swd", "lbp", "copy", "seam")
+METRICS = ("seconds", "peak_rss_mb", "loss", "tile_loss", "gram", "swd", "lbp", "copy", "seam")
 
 
-def one(path: str, size: int, direction: str, preset: str, time_limit: float | None, extra: str) -> dict:
-    """Runs in the child: one extension and its evaluation."""
+def run_one(path: str, size: int, direction: str, fields: dict, fix_both: bool) -> dict:
+    """In the child: one extension and its evaluation; with `fix_both`, scored before and after the fix."""
     import numpy as np
+    import torch
 
     import deeptiling
     from deeptiling.evaluation import evaluate
+    from deeptiling.poisson import SEAM_DECAY, seam_correction
+    from deeptiling.texture import compose
 
     pixels = deeptiling.load(path).pixels
     side = min(size, *pixels.shape[:2])
     top, left = (pixels.shape[0] - side) // 2, (pixels.shape[1] - side) // 2
     crop = pixels[top: top + side, left: left + side, : 3 if pixels.shape[2] >= 3 else 1]
-    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(extra).items()}
-    options = deeptiling.Options(preset=preset, time_limit=time_limit, **fields)
-    session = deeptiling.Session(crop, options)
+    fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
+    if fix_both:
+        fields["seam_correction"] = False
+    session = deeptiling.Session(crop, deeptiling.Options(**fields))
     result = session.extend(deeptiling.ExtendSpec(direction))
-    e = evaluate(session, deeptiling.from_array(result.pixels), result.original, synthesized=result.synthesized)
-    out = REPO / "benchmarks" / "out"
-    out.mkdir(exist_ok=True)
-    deeptiling.save(result.pixels, out / f"{Path(path).stem}_{direction}_{preset}.png")
-    return {"seconds": result.seconds, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-            "loss": result.loss, "tile_loss": result.tile_loss, "gram": e.gram, "swd": e.swd, "lbp": e.lbp,
-            "copy": e.copy, "seam": e.seam_mean, "side": int(side), "finite": bool(np.isfinite(result.loss))}
+    out = {"side": int(side), "seconds": result.seconds,
+           "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    variants = [("", result.rgb)]
+    if fix_both:
+        start = time.perf_counter()
+        known = torch.zeros(result.synthesized.shape, dtype=torch.bool)
+        x, y, w, h = result.original
+        known[y: y + h, x: x + w] = True
+        fixed = seam_correction(result.rgb, known, torch.from_numpy(result.synthesized), SEAM_DECAY)
+        out["fix_seconds"] = time.perf_counter() - start
+        variants = [("_off", result.rgb), ("_on", fixed)]
+    name = f"{Path(path).stem}_{direction}_{fields.get('preset', 'fast')}"
+    for suffix, rgb in variants:
+        made = compose(session.texture, rgb, result.synthesized, result.original[:2])
+        e = evaluate(session, deeptiling.from_array(made), result.original, synthesized=result.synthesized)
+        x, y, w, h = result.tile
+        out.update({f"loss{suffix}": session.loss(rgb), f"tile_loss{suffix}": session.loss(rgb[:, y:y + h, x:x + w]),
+                    f"gram{suffix}": e.gram, f"swd{suffix}": e.swd, f"lbp{suffix}": e.lbp, f"copy{suffix}": e.copy,
+                    f"seam{suffix}": e.seam_mean})
+        (REPO / "benchmarks" / "out").mkdir(exist_ok=True)
+        deeptiling.save(made, REPO / "benchmarks" / "out" / f"{name}{suffix}.png")
+    return out
 
 
-def spawn(path: Path, size: int, direction: str, preset: str, time_limit: float | None, extra: str) -> dict:
-    cmd = [sys.executable, __file__, "--one", str(path), "--size", str(size), "--directions", direction,
-           "--presets", preset, "--extra", extra]
-    if time_limit is not None:
-        cmd += ["--time-limit", str(time_limit)]
-    done = subprocess.run(cmd, capture_output=True, text=True, check=True)
+def spawn(path: Path, size: int, direction: str, fields: dict, fix_both: bool = False) -> dict:
+    cmd = [sys.executable, __file__, "one", "--texture", str(path), "--size", str(size), "--direction", direction,
+           "--fields", json.dumps(fields)] + (["--fix-both"] if fix_both else [])
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"{path.name} {direction} {fields}: {done.stderr.strip().splitlines()[-1]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def table(header: list[str], rows: list[list[str]]) -> None:
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for r in rows:
+        print("| " + " | ".join(r) + " |", flush=True)
+
+
+def fmt(column: str, value: float) -> str:
+    if column.startswith(("seconds", "fix_seconds")):
+        return f"{value:.1f}"
+    if column == "peak_rss_mb":
+        return f"{value:.0f}"
+    if column.startswith(("copy", "seam", "lbp")):
+        return f"{value:.3f}" if not column.startswith("seam") else f"{value:.2f}"
+    return f"{value:.2e}"
+
+
+def textures(folder: str) -> list[Path]:
+    return sorted(p for p in Path(folder).iterdir()
+                  if p.suffix.lower() in (".png", ".jpg", ".jpeg") and not any(s in p.name for s in SKIP))
+
+
+def compare(args) -> None:
+    rows, results = [], {"fast": [], "paper": []}
+    print(f"fast vs paper, direction right, {args.size}² crops; paper runs for fast's seconds\n")
+    for path in textures(args.textures):
+        fast = spawn(path, args.size, "right", {"preset": "fast"})
+        paper = spawn(path, args.size, "right", {"preset": "paper", "time_limit": fast["seconds"]})
+        for preset, r in (("fast", fast), ("paper", paper)):
+            results[preset].append(r)
+            rows.append([f"{path.name} ({r['side']}²)", preset] + [fmt(c, r[c]) for c in METRICS])
+    table(["texture", "preset", *METRICS], rows)
+    print()
+    table(["median", *METRICS], [[p] + [fmt(c, statistics.median(r[c] for r in results[p])) for c in METRICS]
+                                 for p in results])
+    ratios = [f["loss"] / p["loss"] for f, p in zip(results["fast"], results["paper"])]
+    tiles = [f["tile_loss"] / p["tile_loss"] for f, p in zip(results["fast"], results["paper"])]
+    print(f"\nloss ratio fast/paper: median {statistics.median(ratios):.1e}, worst {max(ratios):.1e} (merged); "
+          f"median {statistics.median(tiles):.1e}, worst {max(tiles):.1e} (tile)")
+
+
+def seams(args) -> None:
+    columns = ["seconds", "fix_seconds", "seam_off", "seam_on", "gram_off", "gram_on", "swd_off", "swd_on"]
+    rows, all_runs = [], []
+    print(f"fast, seam fix off and on, {args.size}² crops\n")
+    for path in textures(args.textures):
+        for direction in args.directions.split(","):
+            r = spawn(path, args.size, direction, {"preset": "fast"}, fix_both=True)
+            all_runs.append((path.name, direction, r))
+            rows.append([f"{path.name} ({r['side']}²)", direction] + [fmt(c, r[c]) for c in columns])
+    table(["texture", "direction", *columns], rows)
+    print()
+    summary = []
+    for direction in args.directions.split(",") + ["all"]:
+        runs = [r for _, d, r in all_runs if direction in ("all", d)]
+        summary.append([direction] + [fmt(c, statistics.mean(r[c] for r in runs)) for c in columns])
+    table(["mean", *columns], summary)
+    for fix in ("off", "on"):
+        per_texture = {}
+        for name, _, r in all_runs:
+            per_texture.setdefault(name, []).append(r[f"seam_{fix}"])
+        worst = max(per_texture, key=lambda n: statistics.mean(per_texture[n]))
+        print(f"\nfix {fix}: seam mean over textures and directions "
+              f"{statistics.mean(v for vs in per_texture.values() for v in vs):.2f}; worst texture {worst} "
+              f"{statistics.mean(per_texture[worst]):.2f}", end="")
+    gram = statistics.median(r["gram_on"] / r["gram_off"] for _, _, r in all_runs)
+    swd = statistics.median(r["swd_on"] / r["swd_off"] for _, _, r in all_runs)
+    time_ratio = statistics.median((r["seconds"] + r["fix_seconds"]) / r["seconds"] for _, _, r in all_runs)
+    print(f"\nmedian ratios on/off: gram {gram:.3f}, swd {swd:.3f}, time per tile {time_ratio:.3f}")
+
+
+def alpha(args) -> None:
+    import math
+
+    columns = ["paper's", "0.05", "0.15", "0.25"]
+    rows = []
+    print(f"fast, seam fix off, seam against the init's alpha, direction right, {args.size}² crops\n")
+    for path in textures(args.textures)[: args.alpha_textures]:
+        seams_off = []
+        for value in (None, 0.05, 0.15, 0.25):
+            r = spawn(path, args.size, "right", {"preset": "fast", "alpha": value}, fix_both=True)
+            seams_off.append(f"{r['seam_off']:.2f} ({r['seam_on']:.2f})")
+        paper = -50 * math.log(0.5) / args.size
+        rows.append([f"{path.name}", *seams_off])
+    print(f"(the paper's alpha for c = {args.size}: {paper:.3f}; in brackets: with the fix)\n")
+    table(["texture", *columns], rows)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("mode", choices=("compare", "seams", "alpha", "one"))
     parser.add_argument("--textures", default=str(REPO.parent / "shared" / "textures"))
     parser.add_argument("--size", type=int, default=256)
-    parser.add_argument("--directions", default="right", help="comma-separated")
-    parser.add_argument("--presets", default="fast,paper", help="the first sets the time budget of the others")
-    parser.add_argument("--extra", default="{}", help="JSON of further Options fields for every run")
-    parser.add_argument("--one", help=argparse.SUPPRESS)
-    parser.add_argument("--time-limit", type=float, help=argparse.SUPPRESS)
+    parser.add_argument("--directions", default="right,left,up,down")
+    parser.add_argument("--alpha-textures", type=int, default=2, help="how many textures the alpha curve uses")
+    parser.add_argument("--texture", help=argparse.SUPPRESS)
+    parser.add_argument("--direction", help=argparse.SUPPRESS)
+    parser.add_argument("--fields", default="{}", help=argparse.SUPPRESS)
+    parser.add_argument("--fix-both", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.one:
-        print(json.dumps(one(args.one, args.size, args.directions, args.presets, args.time_limit, args.extra)))
-        return
-
-    presets = args.presets.split(",")
-    textures = sorted(p for p in Path(args.textures).iterdir()
-                      if p.suffix.lower() in (".png", ".jpg", ".jpeg") and not any(s in p.name for s in SKIP))
-    rows: dict[str, list[dict]] = {p: [] for p in presets}
-    print("| texture | direction | preset | " + " | ".join(COLUMNS) + " |")
-    print("|---|---|---|" + "---|" * len(COLUMNS))
-    for path in textures:
-        for direction in args.directions.split(","):
-            budget = None
-            for preset in presets:
-                r = spawn(path, args.size, direction, preset, budget, args.extra)
-                budget = budget or r["seconds"]
-                rows[preset].append(r)
-                cells = " | ".join(_fmt(c, r[c]) for c in COLUMNS)
-                print(f"| {path.name} ({r['side']}²) | {direction} | {preset} | {cells} |", flush=True)
-    print()
-    print("| median | " + " | ".join(COLUMNS) + " |")
-    print("|---|" + "---|" * len(COLUMNS))
-    for preset in presets:
-        cells = " | ".join(_fmt(c, statistics.median(r[c] for r in rows[preset])) for c in COLUMNS)
-        print(f"| {preset} | {cells} |")
-    if len(presets) > 1:
-        base, other = presets[0], presets[1]
-        ratios = [a["loss"] / b["loss"] for a, b in zip(rows[base], rows[other])]
-        tile = [a["tile_loss"] / b["tile_loss"] for a, b in zip(rows[base], rows[other])]
-        print(f"\nmedian loss ratio {base}/{other}: {statistics.median(ratios):.2e} (merged), "
-              f"{statistics.median(tile):.2e} (tile); worst {max(ratios):.2e} (merged)")
-
-
-def _fmt(column: str, value: float) -> str:
-    if column in ("seconds", "peak_rss_mb"):
-        return f"{value:.1f}" if column == "seconds" else f"{value:.0f}"
-    if column in ("copy", "seam", "lbp"):
-        return f"{value:.3f}"
-    return f"{value:.2e}"
+    if args.mode == "one":
+        print(json.dumps(run_one(args.texture, args.size, args.direction, json.loads(args.fields), args.fix_both)))
+    else:
+        {"compare": compare, "seams": seams, "alpha": alpha}[args.mode](args)
 
 
 if __name__ == "__main__":

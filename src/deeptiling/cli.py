@@ -70,7 +70,8 @@ def add_fields(parser: argparse.ArgumentParser, cls, only: tuple[str, ...] | Non
         flag = "--" + f.name.replace("_", "-")
         kind = _TYPES[f.type]
         if kind is bool:
-            parser.add_argument(flag, dest=f.name, action="store_true", help=f.metadata["help"])
+            parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=f.default,
+                                help=f.metadata["help"] + (" (default: on)" if f.default else ""))
             continue
         parse = {"ints": _number_list(int, f.name), "floats": _number_list(float, f.name),
                  "dimensions": _dimensions(f.name), str: str}.get(kind) or _number(kind, f.name)
@@ -290,10 +291,12 @@ def _evaluate_tiled(args, session, out: Path, result) -> None:
     if result.exemplar is not None:
         x, y, w, h = result.exemplar
         synthesized[y: y + h, x: x + w] = False
-    seams = grid_seams(result.tiles, result.exemplar, synthesized)
-    evaluation = dataclasses.replace(
-        evaluate(session, made, result.exemplar, synthesized=synthesized, seams=seams),
-        seconds=result.seconds, peak_memory_mb=_peak_memory_mb())
+    if result.exemplar is None:  # a fill: its seam is the hole's boundary
+        evaluation = evaluate(session, made, synthesized=args.missing, filled=True)
+    else:
+        seams = grid_seams(result.tiles, result.exemplar, synthesized)
+        evaluation = evaluate(session, made, result.exemplar, synthesized=synthesized, seams=seams)
+    evaluation = dataclasses.replace(evaluation, seconds=result.seconds, peak_memory_mb=_peak_memory_mb())
     _publish(args, session, made, evaluation)
 
 
@@ -320,7 +323,7 @@ def _run_fill(args: argparse.Namespace) -> int:
     options = build_options(Options, args)
     out = _output_path(args, "filled")
     image = texture.load(args.input, args.max_pixels)
-    missing = _missing(args, image, spec)
+    missing = args.missing = _missing(args, image, spec)
     if args.exemplar:
         session = Session(texture.load(args.exemplar, args.max_pixels), options)
     else:

@@ -41,7 +41,7 @@ class Schedule:
     optimizer: str = option("lbfgs", "optimizer", OPTIMIZERS)
     learning_rate: float = option(1.0, "step size (L-BFGS: initial step of its line search)")
     scales: tuple[int, ...] = option((4, 2, 1), "downsampling factor of each stage, coarse to fine")
-    iterations: tuple[int, ...] = option((150, 100, 40), "optimizer iterations of each stage")
+    iterations: tuple[int, ...] = option((120, 80, 32), "optimizer iterations of each stage")
 
     def __post_init__(self):
         _check_choice("optimizer", self.optimizer, OPTIMIZERS)
@@ -80,6 +80,8 @@ class Options:
     region_weight: float = option(
         1.0, "weight of matching the new pixels' own statistics besides the merged image's (0: the paper's)",
         metavar="W")
+    seam_correction: bool = option(
+        True, "remove the cut at each seam in the gradient domain, in the new pixels only")
     init: str = option("seam", "start of the new pixels: seam (the paper's mirror + noise) or noise", INITS)
     alpha: float | None = option(None, "seam init attenuation per pixel; default -50 ln(0.5)/c (the paper)")
     seed: int = option(0, "random seed; a seed repeats a run exactly on the same machine")

@@ -11,7 +11,7 @@ from torch import Tensor
 
 from .errors import DeeptilingError, invalid
 from .layouts import Box
-from .metrics import (SWD_LAYERS, Seam, box_seams, copy_fraction, find_exemplar, lbp_distance, seam_baseline,
+from .metrics import (SWD_LAYERS, Seam, boundary_profile, box_seams, copy_fraction, find_exemplar, lbp_distance, seam_baseline,
                       seam_profile, sliced_wasserstein, unit_directions)
 from .session import Session
 from .statistics import layer_position_weights
@@ -35,7 +35,7 @@ class Evaluation:
     """Every metric of one result; `to_json` is the documented, stable form."""
 
     size: tuple[int, int]  # (width, height) of the result
-    exemplar_box: Box
+    exemplar_box: Box | None  # None when the exemplar is the result's own known part (fill)
     gram: float
     swd: float
     lbp: float
@@ -44,6 +44,7 @@ class Evaluation:
     seconds: float | None = None
     peak_memory_mb: float | None = None
     profiles: dict = field(default_factory=dict, compare=False, repr=False)  # seam name -> Tensor, for pictures
+    synthesized: np.ndarray | None = field(default=None, compare=False, repr=False)  # (H, W) bool
 
     @property
     def seam_mean(self) -> float:
@@ -61,7 +62,7 @@ class Evaluation:
         data = {
             "version": JSON_VERSION,
             "size": list(self.size),
-            "exemplar_box": list(self.exemplar_box),
+            "exemplar_box": None if self.exemplar_box is None else list(self.exemplar_box),
             "metrics": {"gram": self.gram, "swd": self.swd, "lbp": self.lbp, "copy": self.copy,
                         "seam": self.seam_mean, "seam_worst": self.seam_worst,
                         "seconds": self.seconds, "peak_memory_mb": self.peak_memory_mb},
@@ -91,12 +92,16 @@ def check_region(region: Box, result: Texture, exemplar: Texture) -> Box:
 
 
 def evaluate(session: Session, result: Texture, region: Box | None = None, synthesized: np.ndarray | None = None,
-             seams: list[Seam] | None = None) -> Evaluation:
+             seams: list[Seam] | None = None, filled: bool = False) -> Evaluation:
     """Score `result` against the session's exemplar.
 
     The exemplar's box is `region` or found verbatim in `result`. The synthesized pixels are `synthesized`
     (H, W) or every opaque pixel outside the box. The seams are `seams` or the box's sides.
+    With `filled` the result is a filled image: there is no box, `synthesized` is required, and the one seam is
+    the hole's whole boundary.
     """
+    if filled:
+        return _evaluate_fill(session, result, synthesized)
     exemplar = session.texture
     if result.colour_channels != exemplar.colour_channels:
         raise DeeptilingError(f"exemplar: has {exemplar.colour_channels} colour channels, the result "
@@ -127,7 +132,21 @@ def evaluate(session: Session, result: Texture, region: Box | None = None, synth
         size=(result.width, result.height), exemplar_box=box,
         gram=session.loss(rgb, mask), swd=swd(session, rgb, mask), lbp=lbp_distance(
             _grey(rgb), synthesized, _grey(ex_rgb)),
-        copy=copy_fraction(rgb, synthesized, ex_rgb), seams=tuple(scores), profiles=profiles)
+        copy=copy_fraction(rgb, synthesized, ex_rgb), seams=tuple(scores), profiles=profiles,
+        synthesized=synthesized)
+
+
+def _evaluate_fill(session: Session, result: Texture, synthesized: np.ndarray) -> Evaluation:
+    rgb, ex_rgb = result.rgb(), session.exemplar
+    valid = np.ones(synthesized.shape, bool)
+    profile = boundary_profile(rgb, synthesized, valid, ex_rgb)
+    score = SeamScore("boundary", "boundary", 0, 0, len(profile), float(profile[:, 2].mean()))
+    mask = torch.from_numpy(synthesized)
+    return Evaluation(
+        size=(result.width, result.height), exemplar_box=None, gram=session.loss(rgb, mask),
+        swd=swd(session, rgb, mask), lbp=lbp_distance(_grey(rgb), synthesized, _grey(ex_rgb)),
+        copy=copy_fraction(rgb, synthesized, ex_rgb), seams=(score,), profiles={"boundary": profile},
+        synthesized=synthesized)
 
 
 def _grey(rgb: Tensor) -> np.ndarray:

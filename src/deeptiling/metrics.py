@@ -177,3 +177,20 @@ def grid_seams(tiles, exemplar_box, synthesized: np.ndarray) -> list[Seam]:
         if y + h < height and (synthesized[y + h - 1, x: x + w].any() or synthesized[y + h, x: x + w].any()):
             seams.append(Seam("horizontal", y + h, x, x + w, f"{name} bottom"))
     return seams
+
+
+def boundary_profile(rgb: Tensor, synthesized: np.ndarray, valid: np.ndarray, exemplar: Tensor) -> Tensor:
+    """For a ragged boundary (a filled hole): every pair of 4-neighbours with one pixel synthesized and the
+    other known, as rows (x, y, ratio) at the known pixel; ratio = the pair's mean absolute colour difference
+    over the exemplar's mean for neighbours in the same direction."""
+    known = valid & ~synthesized
+    rows = []
+    for orientation in ("vertical", "horizontal"):
+        d = _pair_differences(rgb, orientation).numpy() / seam_baseline(exemplar, orientation)
+        a, b = (known[:, :-1], synthesized[:, 1:]) if orientation == "vertical" else (known[:-1], synthesized[1:])
+        c, e = (synthesized[:, :-1], known[:, 1:]) if orientation == "vertical" else (synthesized[:-1], known[1:])
+        for pair, shift in (((a & b), 0), ((c & e), 1)):
+            ys, xs = np.nonzero(pair)
+            kx, ky = (xs + shift, ys) if orientation == "vertical" else (xs, ys + shift)
+            rows.append(np.stack([kx, ky, d[ys, xs]], axis=1))
+    return torch.from_numpy(np.concatenate(rows).astype(np.float32))

@@ -52,24 +52,33 @@ def _font(size: int):
         return ImageFont.load_default()
 
 
-def render(result: Tensor, exemplar: Tensor, evaluation: Evaluation,
-           synthesized: np.ndarray | None = None) -> Report:
+def render(result: Tensor, exemplar: Tensor, evaluation: Evaluation) -> Report:
     """The picture for `evaluation` of `result` (3, H, W) against `exemplar` (3, h, w)."""
     _, height, width = result.shape
     scale = min(1.0, MAX_WIDTH / max(width, 2 * exemplar.shape[2] + MARGIN))
     font, small = _font(15), _font(12)
-    x, y, w, h = evaluation.exemplar_box
-
     boxed = _to_pil(result, scale)
     draw = ImageDraw.Draw(boxed)
-    draw.rectangle([x * scale, y * scale, (x + w) * scale - 1, (y + h) * scale - 1], outline=(0, 255, 0), width=2)
+    if evaluation.exemplar_box is not None:
+        x, y, w, h = evaluation.exemplar_box
+        draw.rectangle([x * scale, y * scale, (x + w) * scale - 1, (y + h) * scale - 1], outline=(0, 255, 0),
+                       width=2)
     for seam in evaluation.seams:
-        draw.line(_seam_line(seam, scale), fill=(255, 0, 255), width=1)
+        if seam.orientation == "boundary":
+            for px, py, _ in evaluation.profiles[seam.name].tolist():
+                draw.point((px * scale, py * scale), fill=(255, 0, 255))
+        else:
+            draw.line(_seam_line(seam, scale), fill=(255, 0, 255), width=1)
 
     heat = Image.blend(_to_pil(result, scale), Image.new("RGB", boxed.size, (0, 0, 0)), 0.6)
     draw = ImageDraw.Draw(heat)
     for seam in evaluation.seams:
         profile = evaluation.profiles[seam.name]
+        if seam.orientation == "boundary":
+            for px, py, ratio in profile.tolist():
+                r = max(1, round(2 * scale))
+                draw.ellipse((px * scale - r, py * scale - r, px * scale + r, py * scale + r), fill=heat_colour(ratio))
+            continue
         kernel = torch.ones(1, 1, SMOOTHING) / SMOOTHING
         smooth = torch.nn.functional.conv1d(profile[None, None], kernel, padding=SMOOTHING // 2)[0, 0]
         x0, y0, x1, y1 = _seam_line(seam, scale)
@@ -79,7 +88,7 @@ def render(result: Tensor, exemplar: Tensor, evaluation: Evaluation,
             draw.line((x0 + (x1 - x0) * t0, y0 + (y1 - y0) * t0, x0 + (x1 - x0) * t1, y0 + (y1 - y0) * t1),
                       fill=heat_colour(float(smooth[i])), width=max(3, round(6 * scale)))
 
-    side = _side_by_side(result, exemplar, evaluation, synthesized, scale)
+    side = _side_by_side(result, exemplar, evaluation.synthesized, scale)
     lines = [
         f"gram  {evaluation.gram:.3e}   paper loss (eq. 2) of the new region; 0 = same statistics",
         f"swd   {evaluation.swd:.3e}   sliced Wasserstein of VGG features; 0 = same distribution",
@@ -113,13 +122,8 @@ def render(result: Tensor, exemplar: Tensor, evaluation: Evaluation,
     return Report(sheet, boxes)
 
 
-def _side_by_side(result: Tensor, exemplar: Tensor, evaluation: Evaluation, synthesized: np.ndarray | None,
-                  scale: float) -> Image.Image:
+def _side_by_side(result: Tensor, exemplar: Tensor, synthesized: np.ndarray, scale: float) -> Image.Image:
     """The exemplar and the bounding box of the new region, at the same scale."""
-    if synthesized is None:
-        synthesized = np.ones(result.shape[1:], bool)
-        x, y, w, h = evaluation.exemplar_box
-        synthesized[y: y + h, x: x + w] = False
     rows, cols = np.nonzero(synthesized)
     region = result[:, rows.min(): rows.max() + 1, cols.min(): cols.max() + 1]
     left, right = _to_pil(exemplar, scale), _to_pil(region, scale)

@@ -117,8 +117,8 @@ class Session:
         stages = [(s, n) for s, n in zip(self.schedule.scales, self.schedule.iterations) if self._usable(s)]
         schedule = dataclasses.replace(self.schedule, scales=tuple(s for s, _ in stages),
                                        iterations=tuple(n for _, n in stages))
-        return synthesize(layout, self.targets, self._network, self.compute, schedule, self.options.init,
-                          alpha, self.options.seed, callback, self.options.time_limit, self.options.region_weight)
+        return synthesize(layout, self.targets, self._network, self.compute, schedule, self.options, alpha,
+                          callback)
 
     def _usable(self, scale: int) -> bool:
         """Whether the exemplar still has statistics at every layer when downsampled by `scale`."""

@@ -10,15 +10,18 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .config import Schedule
+from .config import Options, Schedule
 from .encoder import Encoder
 from .events import Callback, StageStarted, Step
 from .hardware import Compute
 from .initialization import noise_init, seam_init
+from .poisson import SEAM_DECAY, seam_correction
 from .statistics import PAPER_LAYERS, PAPER_WEIGHTS, gram, gram_loss, layer_position_weights
 
 LAYER_WEIGHTS = dict(zip(PAPER_LAYERS, PAPER_WEIGHTS))
 LBFGS_HISTORY = 50
+# Weight of the range penalty; 1 was enough to leave no pixel stuck out of range on the shared textures.
+RANGE_PENALTY = 1.0
 
 
 @dataclass(frozen=True)
@@ -100,6 +103,13 @@ class Objective:
         """
         return torch.where(self.synth, free.clamp(0, 1), self.canvas)
 
+    def range_penalty(self, free: Tensor) -> Tensor:
+        """Mean squared excess of the free pixels beyond [0, 1]. The clamp in `image` passes no gradient to a
+        pixel once it is out of range; this term brings such pixels back instead of leaving them stuck at an
+        extreme (they showed as saturated, rainbow-coloured fringes along fill boundaries)."""
+        excess = (free - free.clamp(0, 1))[:, self.synth]
+        return excess.pow(2).mean() * RANGE_PENALTY if excess.numel() else free.sum() * 0
+
     def __call__(self, free: Tensor) -> Tensor:
         x = self.image(free)[None]
         if self.compute.channels_last:
@@ -112,7 +122,7 @@ class Objective:
             region = {layer: gram(features[layer][0], w) for layer, w in self.region_weights.items()}
             loss = loss + self.region_weight * gram_loss(
                 region, self.targets, {layer: LAYER_WEIGHTS[layer] for layer in region})
-        return loss
+        return loss + self.range_penalty(free)
 
 
 def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator) -> Tensor:
@@ -123,17 +133,17 @@ def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator)
 
 
 def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, schedule: Schedule,
-               init: str, alpha: float, seed: int, callback: Callback,
-               time_limit: float | None = None, region_weight: float = 0.0) -> Tensor:
+               options: Options, alpha: float, callback: Callback) -> Tensor:
     """Optimize `layout`'s synthesized pixels coarse to fine; returns the full-resolution canvas.
 
     `targets_at(scale)` gives the exemplar's Gram matrices at that downsampling factor. Stages whose canvas
-    would be smaller than the encoder's minimum are skipped. With `time_limit` the best canvas so far is kept
-    when time runs out and upsampled to full resolution.
+    would be smaller than the encoder's minimum are skipped. With `options.time_limit` the best canvas so far
+    is kept when time runs out and upsampled to full resolution. `options.seam_correction` then applies the
+    gradient-domain seam correction.
     """
-    generator = torch.Generator().manual_seed(seed)
+    generator = torch.Generator().manual_seed(options.seed)
     start = time.perf_counter()
-    deadline = start + time_limit if time_limit else None
+    deadline = start + options.time_limit if options.time_limit else None
     stages = [(s, n) for s, n in zip(schedule.scales, schedule.iterations)
               if min(layout.size) // s >= encoder.min_size or s == 1]
     current: Tensor | None = None
@@ -141,18 +151,23 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         stage = layout.at_scale(scale)
         if current is None:
             # Departure: at a coarse stage alpha is per coarse pixel, i.e. the same physical distance.
-            free = initial(stage, init, alpha * scale, generator)
+            free = initial(stage, options.init, alpha * scale, generator)
         else:
             free = F.interpolate(current[None], size=stage.size, mode="bilinear", align_corners=False)[0]
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
-        objective = Objective(stage, targets_at(scale), encoder, compute, region_weight)
+        objective = Objective(stage, targets_at(scale), encoder, compute, options.region_weight)
         if deadline is None or time.perf_counter() < deadline:
             free = _optimize(objective, free.to(compute.device), schedule, iterations,
                              lambda it, loss: callback(Step(index, len(stages), it, iterations, loss,
                                                             time.perf_counter() - start)),
                              deadline)
         current = objective.image(free.to(compute.device)).detach().cpu()
-    return torch.where(layout.known, layout.canvas, current)
+    result = torch.where(layout.known, layout.canvas, current)
+    if options.seam_correction:
+        # Departure (seam fix): the Gram loss hardly sees one bad column, so the cut the optimization leaves
+        # at the seam is removed afterwards in the gradient domain, in the new pixels only.
+        result = seam_correction(result, layout.known, layout.synth, SEAM_DECAY)
+    return result
 
 
 def _optimize(objective: Objective, free: Tensor, schedule: Schedule, iterations: int, report,

@@ -1,0 +1,252 @@
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from conftest import TINY, stripes
+from deeptiling import DeeptilingError, Session, from_array, load
+from deeptiling.cli import main
+from deeptiling.config import ANCHORS, FillSpec, GrowSpec
+from deeptiling.errors import InvalidParameter
+from deeptiling.metrics import grid_seams
+from deeptiling.statistics import gram
+from deeptiling.tiling import (Canvas, State, box_distance, differences, fill_order, grid, grow_order, window_of,
+                               write_output)
+
+
+def test_grid_covers_the_canvas_aligned_to_the_origin():
+    tiles = grid((100, 50), (32, 32), (10, 5))
+    assert tiles[0] == (0, 0, 10, 5)
+    covered = np.zeros((50, 100), int)
+    for x, y, w, h in tiles:
+        covered[y: y + h, x: x + w] += 1
+    assert (covered == 1).all()
+    assert (10, 5, 32, 32) in tiles and (42, 37, 32, 13) in tiles
+
+
+def test_grow_order_is_a_wavefront_from_the_exemplar():
+    exemplar = (32, 32, 32, 32)
+    tiles = [t for t in grid((96, 96), (32, 32), (32, 32)) if t != exemplar]
+    order = grow_order(tiles, exemplar)
+    assert order[:4] == [(32, 0, 32, 32), (0, 32, 32, 32), (64, 32, 32, 32), (32, 64, 32, 32)]  # beside it
+    assert set(order[4:]) == {(0, 0, 32, 32), (64, 0, 32, 32), (0, 64, 32, 32), (64, 64, 32, 32)}  # corners
+    # Every tile touches the exemplar or a tile done before it.
+    done = [exemplar]
+    for t in order:
+        assert any(box_distance(t, d) == 0 for d in done)
+        done.append(t)
+
+
+def test_fill_order_goes_border_inward():
+    known = np.ones((96, 96), bool)
+    known[8:88, 8:88] = False
+    tiles = [t for t in grid((96, 96), (32, 32), (0, 0))]
+    order = fill_order(tiles, known)
+    assert order[-1] == (32, 32, 32, 32)  # the centre, farthest from known pixels, is last
+
+
+def test_windows_add_the_margin_and_clip():
+    assert window_of((200, 0, 100, 100), (1000, 500), margin=128) == (72, 0, 356, 228)
+
+
+def test_masked_gram_equals_plain_gram_when_nothing_is_masked():
+    f = torch.randn(8, 16, 16)
+    assert torch.allclose(gram(f, torch.ones(16, 16)), gram(f), atol=1e-6)
+
+
+@pytest.mark.parametrize("anchor", list(ANCHORS))
+def test_grow_output_size_and_exemplar_place_for_every_anchor(encoder, anchor):
+    ex = stripes(32, 32)
+    r = Session(ex, TINY, encoder=encoder).grow(GrowSpec((80, 64), anchor, (32, 32)))
+    assert r.pixels.shape == (64, 80, 3)
+    fx, fy = ANCHORS[anchor]
+    x, y, w, h = r.exemplar
+    assert (x, y) == (round(48 * fx), round(32 * fy))
+    assert np.array_equal(r.pixels[y: y + h, x: x + w], ex)
+    assert sum(t[2] * t[3] for t in r.tiles) == 80 * 64 - 32 * 32
+
+
+def test_grow_fills_every_pixel_with_texture(encoder):
+    r = Session(stripes(32, 32), TINY, encoder=encoder).grow(GrowSpec((64, 64)))
+    assert r.pixels[32:].std() > 10 and r.pixels[:, 32:].std() > 10
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"size": (0, 10)}, "size: got (0, 10), expected WIDTHxHEIGHT, positive integers"),
+    ({"size": (10, -1)}, "size: got (10, -1)"),
+    ({"anchor": "middle"}, "anchor: got 'middle', expected one of top-left"),
+    ({"tile": (8, 8)}, "tile: got (8, 8), expected at least 16x16 pixels"),
+])
+def test_bad_grow_specs(kwargs, message):
+    with pytest.raises(InvalidParameter, match=re.escape(message)):
+        GrowSpec(**kwargs)
+
+
+def test_grow_smaller_than_the_exemplar_is_refused(encoder):
+    with pytest.raises(InvalidParameter, match="size: got '20x40', expected at least the exemplar's 32x32"):
+        Session(stripes(32, 32), TINY, encoder=encoder).grow(GrowSpec((20, 40)))
+
+
+def hole_image():
+    image = stripes(64, 64)
+    missing = np.zeros((64, 64), bool)
+    missing[20:44, 12:52] = True
+    return from_array(image), missing
+
+
+def test_fill_keeps_known_pixels_and_fills_the_hole(encoder):
+    image, missing = hole_image()
+    r = Session(image, TINY, encoder=encoder, known=~missing).fill(image, missing)
+    assert np.array_equal(r.pixels[~missing], image.pixels[~missing])
+    assert not np.array_equal(r.pixels[missing], image.pixels[missing])
+    assert len(r.tiles) == 1  # a hole smaller than a tile is one window
+
+
+def test_fill_a_ragged_hole_in_tiles(encoder):
+    image = from_array(stripes(96, 96))
+    yy, xx = np.mgrid[0:96, 0:96]
+    missing = (yy - 48) ** 2 + (xx - 40) ** 2 < 30 ** 2
+    r = Session(image, TINY, encoder=encoder, known=~missing).fill(image, missing, FillSpec(tile=(16, 16)))
+    assert len(r.tiles) > 4
+    assert np.array_equal(r.pixels[~missing], image.pixels[~missing])
+
+
+def test_fill_errors(encoder):
+    image, missing = hole_image()
+    s = Session(image, TINY, encoder=encoder, known=~missing)
+    with pytest.raises(DeeptilingError, match="mask: got '10x64', expected the image's size 64x64"):
+        s.fill(image, np.zeros((64, 10), bool))
+    with pytest.raises(DeeptilingError, match="nothing to fill"):
+        s.fill(image, np.zeros((64, 64), bool))
+    with pytest.raises(DeeptilingError, match="every pixel is missing.*--exemplar"):
+        s.fill(image, np.ones((64, 64), bool))
+    with pytest.raises(DeeptilingError, match="too little known texture"):
+        Session(image, TINY, encoder=encoder, known=np.zeros((64, 64), bool))
+
+
+def test_fill_with_another_exemplar_may_fill_everything(encoder):
+    image, _ = hole_image()
+    r = Session(stripes(48, 48, seed=5), TINY, encoder=encoder).fill(image, np.ones((64, 64), bool))
+    assert r.pixels.shape == (64, 64, 3)
+
+
+def test_state_round_trip_and_differences(tmp_path):
+    State({"a": 1, "b": [1, 2]}, 10, 3).save(tmp_path)
+    assert State.load(tmp_path) == State({"a": 1, "b": [1, 2]}, 10, 3)
+    assert differences({"a": 1, "b": 2}, {"a": 1, "b": 3}) == ["b (was 2, now 3)"]
+    (tmp_path / "state.json").write_text("{broken")
+    with pytest.raises(DeeptilingError, match="unreadable"):
+        State.load(tmp_path)
+
+
+def test_write_output_formats_and_the_png_line(tmp_path, monkeypatch):
+    canvas = Canvas.create(tmp_path, (40, 300, 3), np.uint8)
+    pixels = np.random.default_rng(0).integers(0, 255, (40, 300, 3), dtype=np.uint8)
+    canvas.write((0, 0, 300, 40), pixels, np.ones((40, 300), bool))
+    write_output(canvas, tmp_path / "o.tif")
+    write_output(canvas, tmp_path / "o.png")
+    assert np.array_equal(load(tmp_path / "o.tif").pixels, pixels)
+    assert np.array_equal(load(tmp_path / "o.png").pixels, pixels)
+    monkeypatch.setattr("deeptiling.tiling.PNG_MAX_PIXELS", 1000)
+    with pytest.raises(DeeptilingError, match="too large for .png in bounded memory; write a .tif"):
+        write_output(canvas, tmp_path / "big.png")
+
+
+def test_grid_seams_name_every_shared_side():
+    tiles = [(32, 0, 32, 32), (0, 32, 32, 32), (32, 32, 32, 32)]
+    synthesized = np.ones((64, 64), bool)
+    synthesized[:32, :32] = False
+    names = [s.name for s in grid_seams(tiles, (0, 0, 32, 32), synthesized)]
+    assert names == ["tile 0 bottom", "tile 1 right", "exemplar right", "exemplar bottom"]
+
+
+GROW = ["--scales", "1", "--iterations", "2", "--precision", "fp32", "--device", "cpu", "-q"]
+
+
+def test_grow_and_fill_cli(tmp_path, capsys, tiny_weights):
+    Image.fromarray(stripes(32, 32)).save(tmp_path / "w.png")
+    out = tmp_path / "big.tif"
+    assert main(["grow", str(tmp_path / "w.png"), "--size", "96x64", "--anchor", "center", "-o", str(out),
+                 "--weights", tiny_weights, *GROW]) == 0
+    assert load(out).pixels.shape == (64, 96, 3)
+    assert not (tmp_path / "big.tif.deeptiling").exists()
+
+    rgba = np.concatenate([stripes(64, 64), np.full((64, 64, 1), 255, np.uint8)], axis=2)
+    rgba[20:40, 20:40, 3] = 0
+    Image.fromarray(rgba).save(tmp_path / "hole.png")
+    assert main(["fill", str(tmp_path / "hole.png"), "-o", str(tmp_path / "f.png"), "--weights", tiny_weights,
+                 *GROW]) == 0
+    filled = load(tmp_path / "f.png").pixels
+    assert (filled[..., 3] == 255).all()
+    known = rgba[..., 3] == 255
+    assert np.array_equal(filled[known], rgba[known])
+
+    mask = np.zeros((64, 64), np.uint8)
+    mask[5:25, 30:60] = 255
+    Image.fromarray(mask).save(tmp_path / "m.png")
+    Image.fromarray(stripes(64, 64)).save(tmp_path / "p.png")
+    assert main(["fill", str(tmp_path / "p.png"), "--mask", str(tmp_path / "m.png"), "-o", str(tmp_path / "g.png"),
+                 "--weights", tiny_weights, *GROW]) == 0
+    g = load(tmp_path / "g.png").pixels
+    assert np.array_equal(g[mask == 0], stripes(64, 64)[mask == 0])
+
+
+def test_fill_cli_errors(tmp_path, capsys, tiny_weights):
+    Image.fromarray(stripes(64, 64)).save(tmp_path / "p.png")
+    Image.fromarray(np.zeros((10, 10), np.uint8)).save(tmp_path / "m.png")
+    base = ["fill", str(tmp_path / "p.png"), "-o", str(tmp_path / "o.png"), "--weights", tiny_weights, *GROW]
+    assert main(base) == 2
+    assert "has no alpha channel; pass --mask" in capsys.readouterr().err
+    assert main(base + ["--mask", str(tmp_path / "m.png")]) == 2
+    assert "mask: got 10x10, expected the image's size 64x64" in capsys.readouterr().err
+    Image.fromarray(np.zeros((64, 64), np.uint8)).save(tmp_path / "m.png")
+    assert main(base + ["--mask", str(tmp_path / "m.png")]) == 1
+    assert "nothing to fill" in capsys.readouterr().err
+    assert not (tmp_path / "o.png").exists()
+
+
+def test_a_killed_grow_resumes_without_losing_a_tile(tmp_path, tiny_weights):
+    Image.fromarray(stripes(32, 32)).save(tmp_path / "w.png")
+    out = tmp_path / "big.png"
+    state_dir = tmp_path / "big.png.deeptiling"
+    cmd = [sys.executable, "-m", "deeptiling.cli", "grow", str(tmp_path / "w.png"), "--size", "128x128",
+           "--tile", "32x32", "-o", str(out), "--weights", tiny_weights, "--scales", "1", "--iterations", "15",
+           "--precision", "fp32", "--device", "cpu", "-q"]
+    proc = subprocess.Popen(cmd)
+    deadline = time.time() + 120
+    done = 0
+    while time.time() < deadline and done < 3:
+        time.sleep(0.2)
+        try:
+            done = json.loads((state_dir / "state.json").read_text())["done"]
+        except (OSError, ValueError):
+            pass
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert 3 <= done < 15 and not out.exists()
+    state = json.loads((state_dir / "state.json").read_text())
+    canvas = np.load(state_dir / "canvas.npy")
+    known = np.load(state_dir / "known.npy")
+    assert known.sum() >= 32 * 32 * (1 + state["done"])
+
+    # Other options: refused, naming what changed.
+    changed = subprocess.run(cmd[:-9] + ["--scales", "1", "--iterations", "16", "--precision", "fp32",
+                                         "--device", "cpu", "-q", "--resume"], capture_output=True, text=True)
+    assert changed.returncode == 1
+    assert "options differ" in changed.stderr and "iterations" in changed.stderr
+    # Without --resume: refused, saying how to go on.
+    again = subprocess.run(cmd, capture_output=True, text=True)
+    assert again.returncode == 1 and "pass --resume" in again.stderr
+
+    assert subprocess.run(cmd + ["--resume"]).returncode == 0
+    final = load(out).pixels
+    assert np.array_equal(final[known], canvas[known])  # every tile written before the kill is kept
+    assert not state_dir.exists()
