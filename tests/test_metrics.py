@@ -129,3 +129,11 @@ def test_evaluate_needs_synthesized_pixels(encoder):
     ex = smooth_field(64, 64)
     with pytest.raises(DeeptilingError, match="no synthesized pixels"):
         evaluate(Session(ex, TINY, encoder=encoder), from_array(ex))
+
+
+def test_flat_patches_do_not_count_as_copies():
+    flat = np.full((48, 48, 3), 200, np.uint8)
+    both = from_array(np.concatenate([flat, flat], axis=1)).rgb()
+    mask = np.zeros((48, 96), bool)
+    mask[:, 48:] = True
+    assert np.isnan(copy_fraction(both, mask, from_array(flat).rgb()))

@@ -250,3 +250,23 @@ def test_a_killed_grow_resumes_without_losing_a_tile(tmp_path, tiny_weights):
     final = load(out).pixels
     assert np.array_equal(final[known], canvas[known])  # every tile written before the kill is kept
     assert not state_dir.exists()
+
+
+def test_max_tiles_stops_and_resume_goes_on(encoder, tmp_path):
+    s = Session(stripes(32, 32), TINY, encoder=encoder)
+    first = s.grow(GrowSpec((96, 32)), tmp_path / "job", max_tiles=1)
+    assert not first.complete and State.load(tmp_path / "job").done == 1
+    rest = s.grow(GrowSpec((96, 32)), tmp_path / "job", resume=True)
+    assert rest.complete and State.load(tmp_path / "job").done == 2
+    assert np.array_equal(np.asarray(rest.pixels)[:, 32:64], np.asarray(first.pixels)[:, 32:64])
+    with pytest.raises(InvalidParameter, match="max_tiles: got 0, expected a positive integer"):
+        s.grow(GrowSpec((96, 32)), tmp_path / "other", max_tiles=0)
+
+
+def test_max_tiles_in_the_cli(tmp_path, capsys, tiny_weights):
+    Image.fromarray(stripes(32, 32)).save(tmp_path / "w.png")
+    args = ["grow", str(tmp_path / "w.png"), "--size", "96x32", "-o", str(tmp_path / "o.png"),
+            "--weights", tiny_weights, "--scales", "1", "--iterations", "2", "--precision", "fp32"]
+    assert main(args + ["--max-tiles", "1"]) == 0
+    assert "run again with --resume" in capsys.readouterr().out and not (tmp_path / "o.png").exists()
+    assert main(args + ["--resume", "-q"]) == 0 and (tmp_path / "o.png").exists()

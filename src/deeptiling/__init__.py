@@ -1,11 +1,11 @@
 """deeptiling: grow textures tile by tile with VGG19 Gram statistics (Toulatzis & Fudos, Deep Tiling)."""
 
-from .config import PRESETS, ExtendSpec, Options, Schedule
+from .config import PRESETS, ExtendSpec, FillSpec, GrowSpec, Options, Schedule
 from .errors import DeeptilingError
 from .events import StageStarted, Step, TileFinished, TileStarted
-from .session import Extension, Session, extend
-from .texture import Texture, from_array, load, save
+from .session import Extension, Session, Tiled, extend
+from .texture import Texture, example, from_array, load, save
 
-__all__ = ["PRESETS", "DeeptilingError", "ExtendSpec", "Extension", "Options", "Schedule", "Session",
-           "StageStarted", "Step", "Texture", "TileFinished", "TileStarted", "extend", "from_array", "load",
-           "save"]
+__all__ = ["PRESETS", "DeeptilingError", "ExtendSpec", "Extension", "FillSpec", "GrowSpec", "Options", "Schedule",
+           "Session", "StageStarted", "Step", "Texture", "TileFinished", "TileStarted", "Tiled", "example", "extend",
+           "from_array", "load", "save"]

@@ -57,7 +57,7 @@ def _dimensions(name: str):
     return parse
 
 
-_TYPES = {"str": str, "int": int, "float": float, "float | None": float, "bool": bool,
+_TYPES = {"str": str, "int": int, "float": float, "float | None": float, "bool": bool, "bool | None": bool,
           "tuple[int, ...] | None": "ints", "tuple[float, float]": "floats",
           "tuple[int, int]": "dimensions", "tuple[int, int] | None": "dimensions"}
 
@@ -71,7 +71,7 @@ def add_fields(parser: argparse.ArgumentParser, cls, only: tuple[str, ...] | Non
         kind = _TYPES[f.type]
         if kind is bool:
             parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=f.default,
-                                help=f.metadata["help"] + (" (default: on)" if f.default else ""))
+                                help=f.metadata["help"] + (" (default: on)" if f.default is True else ""))
             continue
         parse = {"ints": _number_list(int, f.name), "floats": _number_list(float, f.name),
                  "dimensions": _dimensions(f.name), str: str}.get(kind) or _number(kind, f.name)
@@ -145,14 +145,16 @@ def _output_path(args: argparse.Namespace, suffix: str) -> Path:
     return out
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"max-pixels: got {text!r}, expected a positive integer")
-    return value
+def _positive_int_named(name: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = 0
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{name}: got {text!r}, expected a positive integer")
+        return value
+    return parse
 
 
 EXAMPLES_HELP = ", ".join(texture.EXAMPLE_PREFIX + n for n in texture.EXAMPLES)
@@ -169,7 +171,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
 
 
 def _max_pixels(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--max-pixels", type=_positive_int, default=texture.DEFAULT_MAX_PIXELS,
+    parser.add_argument("--max-pixels", type=_positive_int_named("max-pixels"), default=texture.DEFAULT_MAX_PIXELS,
                         help=f"refuse larger images (decompression-bomb guard; default {texture.DEFAULT_MAX_PIXELS})")
 
 
@@ -264,11 +266,17 @@ def _state_directory(out: Path) -> Path:
 def _tiled_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", action="store_true",
                         help="continue the unfinished run whose state is beside the output (OUTPUT.deeptiling/)")
+    parser.add_argument("--max-tiles", type=_positive_int_named("max-tiles"), metavar="N",
+                        help="stop after N tiles, keeping the state; --resume goes on")
 
 
 def _finish_tiled(args, session, result, out: Path, directory: Path) -> int:
     from .tiling import Canvas, write_output
 
+    if not result.complete:
+        if not args.quiet:
+            print(f"stopped after --max-tiles; the state is in {directory}; run again with --resume to go on")
+        return EXIT_OK
     write_output(Canvas(directory), out)
     shutil.rmtree(directory)
     if not args.quiet:
@@ -310,7 +318,7 @@ def _run_grow(args: argparse.Namespace) -> int:
     directory = _state_directory(out)
     progress = Progress(args.quiet)
     try:
-        result = session.grow(spec, directory, args.resume, progress)
+        result = session.grow(spec, directory, args.resume, progress, args.max_tiles)
     finally:
         progress.close()
     return _finish_tiled(args, session, result, out, directory)
@@ -331,7 +339,7 @@ def _run_fill(args: argparse.Namespace) -> int:
     directory = _state_directory(out)
     progress = Progress(args.quiet)
     try:
-        result = session.fill(image, missing, spec, directory, args.resume, progress)
+        result = session.fill(image, missing, spec, directory, args.resume, progress, args.max_tiles)
     finally:
         progress.close()
     return _finish_tiled(args, session, result, out, directory)

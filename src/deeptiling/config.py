@@ -36,12 +36,14 @@ def option(default, help: str, choices: tuple[str, ...] | None = None, metavar: 
 
 @dataclass(frozen=True)
 class Schedule:
-    """How the optimization runs, stage by stage, coarse to fine."""
+    """A recipe: how the optimization runs, stage by stage, coarse to fine, and which departures it uses."""
 
     optimizer: str = option("lbfgs", "optimizer", OPTIMIZERS)
     learning_rate: float = option(1.0, "step size (L-BFGS: initial step of its line search)")
     scales: tuple[int, ...] = option((4, 2, 1), "downsampling factor of each stage, coarse to fine")
     iterations: tuple[int, ...] = option((120, 80, 32), "optimizer iterations of each stage")
+    region_weight: float = option(1.0, "weight of matching the new pixels' own statistics (0: the paper's)")
+    seam_correction: bool = option(True, "remove the cut at each seam in the gradient domain")
 
     def __post_init__(self):
         _check_choice("optimizer", self.optimizer, OPTIMIZERS)
@@ -59,7 +61,7 @@ PRESETS = {
     # Coarse-to-fine L-BFGS; the targets are recomputed at each scale. Reaches the paper's loss far sooner.
     "fast": Schedule(),
     # As published: Adam, lr 5e-4, 100 000 iterations at full resolution.
-    "paper": Schedule("adam", 5e-4, (1,), (100_000,)),
+    "paper": Schedule("adam", 5e-4, (1,), (100_000,), region_weight=0.0, seam_correction=False),
 }
 
 
@@ -77,11 +79,12 @@ class Options:
     learning_rate: float | None = option(None, "optimizer step size, overriding the preset's")
     time_limit: float | None = option(None, "stop after this many seconds and keep the best result so far",
                                       metavar="SECONDS")
-    region_weight: float = option(
-        1.0, "weight of matching the new pixels' own statistics besides the merged image's (0: the paper's)",
-        metavar="W")
-    seam_correction: bool = option(
-        True, "remove the cut at each seam in the gradient domain, in the new pixels only")
+    region_weight: float | None = option(
+        None, "weight of matching the new pixels' own statistics besides the merged image's; 0 is the paper's "
+              "(default: the preset's, fast 1, paper 0)", metavar="W")
+    seam_correction: bool | None = option(
+        None, "remove the cut at each seam in the gradient domain, in the new pixels only "
+              "(default: the preset's, fast on, paper off)")
     init: str = option("seam", "start of the new pixels: seam (the paper's mirror + noise) or noise", INITS)
     alpha: float | None = option(None, "seam init attenuation per pixel; default -50 ln(0.5)/c (the paper)")
     seed: int = option(0, "random seed; a seed repeats a run exactly on the same machine")
@@ -98,8 +101,9 @@ class Options:
             raise invalid("device", self.device, f"one of {', '.join(DEVICES)} (or cuda:N)")
         if self.iterations is not None and any(not isinstance(n, int) or n < 1 for n in self.iterations):
             raise invalid("iterations", self.iterations, "positive integers")
-        if isinstance(self.region_weight, bool) or not isinstance(self.region_weight, (int, float)) \
-                or not math.isfinite(self.region_weight) or self.region_weight < 0:
+        if self.region_weight is not None and (
+                isinstance(self.region_weight, bool) or not isinstance(self.region_weight, (int, float))
+                or not math.isfinite(self.region_weight) or self.region_weight < 0):
             raise invalid("region_weight", self.region_weight, "a number >= 0")
         for name in ("learning_rate", "time_limit", "alpha"):
             if getattr(self, name) is not None:
@@ -116,8 +120,9 @@ class Options:
             base.iterations if len(base.scales) == len(scales) else (base.iterations[-1],))
         if len(iterations) == 1:
             iterations = iterations * len(scales)
-        lr = self.learning_rate if self.learning_rate is not None else base.learning_rate
-        return replace(base, scales=tuple(scales), iterations=tuple(iterations), learning_rate=lr)
+        overrides = {name: getattr(self, name) for name in ("learning_rate", "region_weight", "seam_correction")
+                     if getattr(self, name) is not None}
+        return replace(base, scales=tuple(scales), iterations=tuple(iterations), **overrides)
 
 
 @dataclass(frozen=True)

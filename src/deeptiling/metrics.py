@@ -16,6 +16,9 @@ COPY_PATCH = 8
 # A patch counts as copied when its RMS difference to some exemplar patch is at most this (RGB in [0, 1]).
 COPY_TOLERANCE = 2 / 255
 COPY_SAMPLES = 1024
+# Flat patches (a white background, a uniform stroke) match anything flat; they say nothing about copying,
+# so only patches whose standard deviation is at least this count.
+COPY_MIN_STD = 4 / 255
 
 
 @dataclass(frozen=True)
@@ -145,16 +148,19 @@ def patches(rgb: Tensor, size: int) -> Tensor:
 def copy_fraction(rgb: Tensor, mask: np.ndarray, exemplar: Tensor, seed: int = 0) -> float:
     """Fraction of synthesized pixels whose 8x8 neighbourhood (the pixel at its top-left) is a near-verbatim
     copy of some exemplar patch: RMS difference at most COPY_TOLERANCE. Estimated on up to COPY_SAMPLES
-    seeded random pixels whose neighbourhood lies wholly in the synthesized region."""
+    seeded random pixels whose neighbourhood lies wholly in the synthesized region and is not flat (standard
+    deviation at least COPY_MIN_STD); nan when there is none."""
     k = COPY_PATCH
     inside = torch.from_numpy(mask).float()[None, None]
     whole = torch.nn.functional.avg_pool2d(inside, k, stride=1)[0, 0] > 1 - 1e-6
-    candidates = whole.flatten().nonzero()[:, 0]
+    all_patches = patches(rgb, k)
+    textured = all_patches.std(dim=1) >= COPY_MIN_STD
+    candidates = (whole.flatten() & textured).nonzero()[:, 0]
     if len(candidates) == 0:
         return float("nan")
     g = torch.Generator().manual_seed(seed)
     chosen = candidates[torch.randperm(len(candidates), generator=g)[:COPY_SAMPLES]]
-    query = patches(rgb, k)[chosen]
+    query = all_patches[chosen]
     query_sq = query.pow(2).sum(1, keepdim=True)
     best = torch.full((len(query),), float("inf"))
     for chunk in patches(exemplar, k).split(16384):  # squared distances |q|^2 - 2 q.b + |b|^2, by chunks

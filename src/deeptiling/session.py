@@ -52,6 +52,7 @@ class Tiled:
     tiles: tuple[Box, ...]  # in the order they were synthesized
     exemplar: Box | None  # where the exemplar sits in the output (grow), else None
     seconds: float
+    complete: bool = True  # False when stopped by `max_tiles`; resume to go on
 
 
 class Session:
@@ -145,10 +146,11 @@ class Session:
 
 
     def grow(self, spec: GrowSpec = GrowSpec(), directory: Path | None = None, resume: bool = False,
-             callback: Callback = ignore) -> Tiled:
+             callback: Callback = ignore, max_tiles: int | None = None) -> Tiled:
         """Grow the exemplar to `spec.size`, tile by tile, each tile beside ones already known.
 
         The canvas lives in `directory` (a temporary one if None), which also makes the run resumable.
+        With `max_tiles`, stop after that many tiles (resume later to go on).
         """
         width, height = spec.size
         ew, eh = self.texture.width, self.texture.height
@@ -167,10 +169,11 @@ class Session:
 
         fingerprint = {"command": "grow", "options": dataclasses.asdict(self.options),
                        "spec": dataclasses.asdict(spec), "exemplar": tiling.digest(self.texture.pixels)}
-        return self._tiled(directory, resume, fingerprint, tiles, prepare, box, min(ew, eh), self.texture, callback)
+        return self._tiled(directory, resume, fingerprint, tiles, prepare, box, min(ew, eh), self.texture, callback,
+                           max_tiles)
 
     def fill(self, image: Texture, missing: np.ndarray, spec: FillSpec = FillSpec(), directory: Path | None = None,
-             resume: bool = False, callback: Callback = ignore) -> Tiled:
+             resume: bool = False, callback: Callback = ignore, max_tiles: int | None = None) -> Tiled:
         """Synthesize the `missing` (H, W) pixels of `image`; the others come back bit-exact."""
         if missing.shape != (image.height, image.width):
             raise invalid("mask", f"{missing.shape[1]}x{missing.shape[0]}", f"the image's size {image.width}x{image.height}")
@@ -196,22 +199,26 @@ class Session:
                        "spec": dataclasses.asdict(spec), "image": tiling.digest(image.pixels, missing),
                        "exemplar": tiling.digest(self.texture.pixels, None if self.known is None else self.known.numpy())}
         extent = min(self.texture.width, self.texture.height)
-        return self._tiled(directory, resume, fingerprint, tiles, prepare, None, extent, image, callback)
+        return self._tiled(directory, resume, fingerprint, tiles, prepare, None, extent, image, callback, max_tiles)
 
-    def _tiled(self, directory, resume, fingerprint, tiles, prepare, box, extent, like, callback) -> Tiled:
+    def _tiled(self, directory, resume, fingerprint, tiles, prepare, box, extent, like, callback,
+               max_tiles) -> Tiled:
+        if max_tiles is not None and (isinstance(max_tiles, bool) or not isinstance(max_tiles, int) or max_tiles < 1):
+            raise invalid("max_tiles", max_tiles, "a positive integer")
         start = time.perf_counter()
 
-        def run(d: Path) -> np.ndarray:
+        def run(d: Path) -> tuple[np.ndarray, bool]:
             canvas, state = tiling.open_job(d, fingerprint, resume, len(tiles), prepare)
-            tiling.run_tiles(self, canvas, tiles, state, d, extent, like, callback)
-            return np.load(canvas.pixels_path, mmap_mode="r")
+            complete = tiling.run_tiles(self, canvas, tiles, state, d, extent, like, callback, max_tiles)
+            return np.load(canvas.pixels_path, mmap_mode="r"), complete
 
         if directory is not None:
-            pixels = run(Path(directory))
+            pixels, complete = run(Path(directory))
         else:
             with tempfile.TemporaryDirectory(prefix="deeptiling-") as d:
-                pixels = np.array(run(Path(d)))
-        return Tiled(pixels, tuple(tiles), box, time.perf_counter() - start)
+                pixels, complete = run(Path(d))
+                pixels = np.array(pixels)
+        return Tiled(pixels, tuple(tiles), box, time.perf_counter() - start, complete)
 
 
 def _inside(tile: Box, box: Box) -> bool:

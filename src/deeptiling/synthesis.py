@@ -138,7 +138,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
 
     `targets_at(scale)` gives the exemplar's Gram matrices at that downsampling factor. Stages whose canvas
     would be smaller than the encoder's minimum are skipped. With `options.time_limit` the best canvas so far
-    is kept when time runs out and upsampled to full resolution. `options.seam_correction` then applies the
+    is kept when time runs out and upsampled to full resolution. `schedule.seam_correction` then applies the
     gradient-domain seam correction.
     """
     generator = torch.Generator().manual_seed(options.seed)
@@ -155,7 +155,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         else:
             free = F.interpolate(current[None], size=stage.size, mode="bilinear", align_corners=False)[0]
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
-        objective = Objective(stage, targets_at(scale), encoder, compute, options.region_weight)
+        objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight)
         if deadline is None or time.perf_counter() < deadline:
             free = _optimize(objective, free.to(compute.device), schedule, iterations,
                              lambda it, loss: callback(Step(index, len(stages), it, iterations, loss,
@@ -163,7 +163,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
                              deadline)
         current = objective.image(free.to(compute.device)).detach().cpu()
     result = torch.where(layout.known, layout.canvas, current)
-    if options.seam_correction:
+    if schedule.seam_correction:
         # Departure (seam fix): the Gram loss hardly sees one bad column, so the cut the optimization leaves
         # at the seam is removed afterwards in the gradient domain, in the new pixels only.
         result = seam_correction(result, layout.known, layout.synth, SEAM_DECAY)

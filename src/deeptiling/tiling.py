@@ -179,12 +179,14 @@ def open_job(directory: Path, fingerprint: dict, resume: bool, tiles: int, prepa
 
 
 def run_tiles(session, canvas: Canvas, tiles: list[Box], state: State, directory: Path, extent: int,
-              like: Texture, callback: Callback) -> None:
-    """Synthesize every tile not done yet, in order, saving the state after each."""
+              like: Texture, callback: Callback, max_tiles: int | None = None) -> bool:
+    """Synthesize the tiles not done yet, in order, saving the state after each; at most `max_tiles` of them.
+    Returns whether every tile is done."""
     height, width = canvas.shape[:2]
     cc = like.colour_channels
     alpha = canvas.shape[2] > cc
-    for index in range(state.done, len(tiles)):
+    stop = len(tiles) if max_tiles is None else min(len(tiles), state.done + max_tiles)
+    for index in range(state.done, stop):
         tile = tiles[index]
         start = time.perf_counter()
         callback(TileStarted(index, len(tiles), tile))
@@ -209,6 +211,7 @@ def run_tiles(session, canvas: Canvas, tiles: list[Box], state: State, directory
         state = State(state.fingerprint, state.tiles, index + 1)
         state.save(directory)
         callback(TileFinished(index, len(tiles), loss, time.perf_counter() - start))
+    return stop == len(tiles)
 
 
 # PNG is written from one array in memory; past this many pixels the output must be a (tiled, streamed) TIFF.

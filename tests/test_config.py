@@ -1,0 +1,40 @@
+import re
+
+import pytest
+
+from deeptiling import PRESETS, Options
+from deeptiling.errors import InvalidParameter
+
+
+def test_presets():
+    paper = PRESETS["paper"]
+    assert (paper.optimizer, paper.learning_rate, paper.scales, paper.iterations) == ("adam", 5e-4, (1,), (100_000,))
+    assert paper.region_weight == 0 and paper.seam_correction is False  # as published
+    fast = Options().schedule()
+    assert fast.optimizer == "lbfgs" and fast.scales == (4, 2, 1) and fast.seam_correction
+
+
+def test_overrides():
+    s = Options(iterations=(7,), scales=(2, 1), learning_rate=0.5, region_weight=0.0, seam_correction=False).schedule()
+    assert s.iterations == (7, 7) and s.scales == (2, 1) and s.learning_rate == 0.5
+    assert s.region_weight == 0 and s.seam_correction is False
+    assert Options(preset="paper", seam_correction=True).schedule().seam_correction
+    assert Options(scales=(1,)).schedule().iterations == (32,)  # the preset's full-resolution count
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"preset": "slow"}, "preset: got 'slow', expected one of fast, paper"),
+    ({"init": "zeros"}, "init: got 'zeros', expected one of seam, noise"),
+    ({"device": "tpu"}, "device: got 'tpu', expected one of auto, cpu, cuda, mps (or cuda:N)"),
+    ({"precision": "fp8"}, "precision: got 'fp8', expected one of auto, fp32, bf16"),
+    ({"iterations": (0,)}, "iterations: got (0,), expected positive integers"),
+    ({"iterations": (1, 2)}, "iterations: got (1, 2), expected 3 positive integers, one per scale"),
+    ({"scales": (1, 2)}, "scales: got (1, 2), expected coarse to fine"),
+    ({"scales": (0,)}, "scales: got (0,), expected positive integers"),
+    ({"region_weight": -1.0}, "region_weight: got -1.0, expected a number >= 0"),
+    ({"alpha": 0.0}, "alpha: got 0.0, expected a positive number"),
+    ({"seed": 1.5}, "seed: got 1.5, expected a non-negative integer"),
+])
+def test_bad_options_name_the_parameter(kwargs, message):
+    with pytest.raises(InvalidParameter, match=re.escape(message)):
+        Options(**kwargs)
