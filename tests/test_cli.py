@@ -155,14 +155,17 @@ def test_ctrl_c_saves_nothing(capsys, wall, tiny_weights, tmp_path, monkeypatch)
 def test_sigint_to_a_real_process_exits_cleanly(wall, tiny_weights, tmp_path):
     """A real Ctrl-C in the middle of a long run: exit 130, one line, no output file, no temporary file."""
     import signal
-    import time
 
     out = tmp_path / "o.png"
     proc = subprocess.Popen([sys.executable, "-m", "deeptiling.cli", "extend", str(wall), "-o", str(out),
                              "--weights", tiny_weights, "--scales", "1", "--iterations", "100000",
                              "--precision", "fp32", "--device", "cpu"],
                             stderr=subprocess.PIPE, text=True)
-    time.sleep(4)
+    seen = ""
+    while "loss" not in seen:  # the progress bar shows a loss: the optimization is running
+        char = proc.stderr.read(1)
+        assert char, f"the process ended early: {seen}"
+        seen += char
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130

@@ -55,7 +55,7 @@ def test_json_is_stable_and_documented(scored):
     data = json.loads(e.to_json())
     assert data["version"] == JSON_VERSION == 1
     assert set(data) == {"version", "size", "exemplar_box", "metrics", "seams"}
-    assert set(data["metrics"]) == {"gram", "swd", "lbp", "copy", "seam", "seam_worst", "seconds",
+    assert set(data["metrics"]) == {"gram", "swd", "lbp", "copy", "seam", "seam_median", "seam_worst", "seconds",
                                     "peak_memory_mb"}
     assert data["metrics"]["seconds"] is None  # not made by extend
     assert data["seams"][0]["name"] == "right" and data["seams"][0]["at"] == 64
@@ -105,3 +105,17 @@ def test_extend_report_and_json(tmp_path, capsys, tiny_weights):
     assert data["metrics"]["seconds"] > 0 and data["metrics"]["peak_memory_mb"] > 10
     assert math.isfinite(data["metrics"]["seam"])
     assert (tmp_path / "r.png").is_file()
+
+
+def test_evaluate_cli_scores_a_tile_grid(tmp_path, capsys, tiny_weights):
+    ex = smooth_field(64, 64, seed=3)
+    grown = np.concatenate([np.concatenate([ex, stripes(64, 64)], axis=1),
+                            np.concatenate([stripes(64, 64, seed=1), stripes(64, 64, seed=2)], axis=1)], axis=0)
+    Image.fromarray(ex).save(tmp_path / "ex.png")
+    Image.fromarray(grown).save(tmp_path / "big.png")
+    assert main(["evaluate", str(tmp_path / "big.png"), "--exemplar", str(tmp_path / "ex.png"), "--tile", "64x64",
+                 "--weights", tiny_weights, "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert sorted(s["name"] for s in data["seams"]) == ["exemplar bottom", "exemplar right", "tile 0 bottom",
+                                                       "tile 1 right"]
+    assert data["metrics"]["seam_median"] is not None and data["metrics"]["seam_worst"] >= data["metrics"]["seam_median"]

@@ -123,6 +123,12 @@ class Progress:
                 self.bar.set_postfix_str(f"loss {event.loss:.3e}", refresh=False)
                 self.bar.refresh()
 
+    def __enter__(self) -> "Progress":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def close(self) -> None:
         for bar in (self.bar, self.tiles):
             if bar is not None:
@@ -211,7 +217,7 @@ def _publish(args: argparse.Namespace, session, result: texture.Texture, evaluat
 def format_table(evaluation) -> str:
     rows = [("gram", f"{evaluation.gram:.3e}"), ("swd", f"{evaluation.swd:.3e}"), ("lbp", f"{evaluation.lbp:.4f}"),
             ("copy", f"{evaluation.copy:.3f}"), ("seam", f"{evaluation.seam_mean:.3f}"),
-            ("seam worst", f"{evaluation.seam_worst:.3f}")]
+            ("seam median", f"{evaluation.seam_median:.3f}"), ("seam worst", f"{evaluation.seam_worst:.3f}")]
     rows += [(f"seam {s.name}", f"{s.score:.3f}") for s in evaluation.seams]
     if evaluation.seconds is not None:
         rows += [("time", f"{evaluation.seconds:.1f} s"), ("peak memory", f"{evaluation.peak_memory_mb:.0f} MB")]
@@ -226,12 +232,9 @@ def _run_extend(args: argparse.Namespace) -> int:
     options = build_options(Options, args)
     out = _output_path(args, spec.direction)
     image = texture.load(args.input, args.max_pixels)
-    progress = Progress(args.quiet)
     session = Session(image, options)
-    try:
+    with Progress(args.quiet) as progress:
         result = session.extend(spec, progress)
-    finally:
-        progress.close()
     texture.save(result.pixels, out)
     if not args.quiet:
         h, w = result.pixels.shape[:2]
@@ -254,7 +257,19 @@ def _run_evaluate(args: argparse.Namespace) -> int:
 
     result = texture.load(args.input, args.max_pixels)
     session = Session(texture.load(args.exemplar, args.max_pixels), build_options(Options, args))
-    _publish(args, session, result, evaluate(session, result, args.region))
+    if args.tile is None:
+        evaluation = evaluate(session, result, args.region)
+    else:  # a grown texture: score the seams of the tile grid aligned with the exemplar
+        from .metrics import find_exemplar, grid_seams
+        from .tiling import grid
+
+        box = args.region or find_exemplar(result.pixels[..., : result.colour_channels],
+                                           session.texture.pixels[..., : session.texture.colour_channels])
+        tiles = [t for t in grid((result.width, result.height), args.tile, box[:2]) if t != box]
+        synthesized = np.ones((result.height, result.width), bool)
+        synthesized[box[1]: box[1] + box[3], box[0]: box[0] + box[2]] = False
+        evaluation = evaluate(session, result, box, synthesized, grid_seams(tiles, box, synthesized))
+    _publish(args, session, result, evaluation)
     return EXIT_OK
 
 
@@ -270,7 +285,8 @@ def _tiled_flags(parser: argparse.ArgumentParser) -> None:
                         help="stop after N tiles, keeping the state; --resume goes on")
 
 
-def _finish_tiled(args, session, result, out: Path, directory: Path) -> int:
+def _finish_tiled(args, session, result, out: Path, directory: Path, missing: np.ndarray | None = None) -> int:
+    """Write a finished grow or fill (a fill passes its `missing` mask), then evaluate it if asked."""
     from .tiling import Canvas, write_output
 
     if not result.complete:
@@ -284,24 +300,23 @@ def _finish_tiled(args, session, result, out: Path, directory: Path) -> int:
         print(f"wrote {out} ({w}x{h}, {len(result.tiles)} tiles); {result.seconds:.1f} s",
               file=sys.stderr if args.json else sys.stdout)
     if args.report or args.json:
-        _evaluate_tiled(args, session, out, result)
+        _evaluate_tiled(args, session, out, result, missing)
     return EXIT_OK
 
 
-def _evaluate_tiled(args, session, out: Path, result) -> None:
+def _evaluate_tiled(args, session, out: Path, result, missing: np.ndarray | None) -> None:
     from .evaluation import evaluate
     from .metrics import grid_seams
 
     made = texture.load(out, None)
-    synthesized = np.zeros(result.pixels.shape[:2], bool)
-    for x, y, w, h in result.tiles:
-        synthesized[y: y + h, x: x + w] = True
-    if result.exemplar is not None:
+    if missing is not None:  # a fill: its seam is the hole's boundary
+        evaluation = evaluate(session, made, synthesized=missing, filled=True)
+    else:
+        synthesized = np.zeros(result.pixels.shape[:2], bool)
+        for x, y, w, h in result.tiles:
+            synthesized[y: y + h, x: x + w] = True
         x, y, w, h = result.exemplar
         synthesized[y: y + h, x: x + w] = False
-    if result.exemplar is None:  # a fill: its seam is the hole's boundary
-        evaluation = evaluate(session, made, synthesized=args.missing, filled=True)
-    else:
         seams = grid_seams(result.tiles, result.exemplar, synthesized)
         evaluation = evaluate(session, made, result.exemplar, synthesized=synthesized, seams=seams)
     evaluation = dataclasses.replace(evaluation, seconds=result.seconds, peak_memory_mb=_peak_memory_mb())
@@ -316,11 +331,8 @@ def _run_grow(args: argparse.Namespace) -> int:
     out = _output_path(args, "grown")
     session = Session(texture.load(args.input, args.max_pixels), options)
     directory = _state_directory(out)
-    progress = Progress(args.quiet)
-    try:
+    with Progress(args.quiet) as progress:
         result = session.grow(spec, directory, args.resume, progress, args.max_tiles)
-    finally:
-        progress.close()
     return _finish_tiled(args, session, result, out, directory)
 
 
@@ -331,18 +343,15 @@ def _run_fill(args: argparse.Namespace) -> int:
     options = build_options(Options, args)
     out = _output_path(args, "filled")
     image = texture.load(args.input, args.max_pixels)
-    missing = args.missing = _missing(args, image, spec)
+    missing = _missing(args, image, spec)
     if args.exemplar:
         session = Session(texture.load(args.exemplar, args.max_pixels), options)
     else:
         session = Session(image, options, known=~missing)
     directory = _state_directory(out)
-    progress = Progress(args.quiet)
-    try:
+    with Progress(args.quiet) as progress:
         result = session.fill(image, missing, spec, directory, args.resume, progress, args.max_tiles)
-    finally:
-        progress.close()
-    return _finish_tiled(args, session, result, out, directory)
+    return _finish_tiled(args, session, result, out, directory, missing)
 
 
 def _missing(args, image: texture.Texture, spec: FillSpec) -> np.ndarray:
@@ -394,6 +403,8 @@ def build_parser() -> Parser:
     evaluate.add_argument("--exemplar", required=True, help=f"the original texture (file or {EXAMPLES_HELP})")
     evaluate.add_argument("--region", type=_region, metavar="X,Y,W,H",
                           help="where the exemplar sits in the result (default: found by exact match)")
+    evaluate.add_argument("--tile", type=_dimensions("tile"), metavar="WxH",
+                          help="score every seam of a grown result's tile grid (aligned with the exemplar)")
     _max_pixels(evaluate)
     _report_flags(evaluate)
     add_fields(evaluate, Options, only=NETWORK_FIELDS)

@@ -58,13 +58,17 @@ class Evaluation:
     def seam_worst(self) -> float:
         return max((s.score for s in self.seams), default=float("nan"))
 
+    @property
+    def seam_median(self) -> float:
+        return float(np.median([s.score for s in self.seams])) if self.seams else float("nan")
+
     def to_json(self) -> str:
         data = {
             "version": JSON_VERSION,
             "size": list(self.size),
             "exemplar_box": None if self.exemplar_box is None else list(self.exemplar_box),
             "metrics": {"gram": self.gram, "swd": self.swd, "lbp": self.lbp, "copy": self.copy,
-                        "seam": self.seam_mean, "seam_worst": self.seam_worst,
+                        "seam": self.seam_mean, "seam_median": self.seam_median, "seam_worst": self.seam_worst,
                         "seconds": self.seconds, "peak_memory_mb": self.peak_memory_mb},
             "seams": [asdict(s) for s in self.seams],
         }

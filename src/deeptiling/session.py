@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import tempfile
 import time
@@ -17,7 +18,7 @@ from .config import ANCHORS, ExtendSpec, FillSpec, GrowSpec, Options
 from .encoder import Encoder
 from .errors import DeeptilingError, invalid
 from .events import Callback, ignore
-from .hardware import Compute, resolve
+from .hardware import resolve
 from .initialization import paper_alpha
 from .layouts import Box, extend_layout
 from .statistics import gram, gram_loss, layer_position_weights
@@ -25,7 +26,6 @@ from .synthesis import LAYER_WEIGHTS, Layout, covered, downsample, synthesize
 from .texture import Texture, compose, from_array
 from .weights import load_weights
 
-FP32 = Compute(torch.device("cpu"), None, False)
 FILL_TILE = (256, 256)
 FILL_ONE_WINDOW = 384
 
@@ -63,6 +63,9 @@ class Session:
         """`known` (H, W) bool restricts the exemplar to those pixels (fill learns from an image's known part)."""
         self.texture = exemplar if isinstance(exemplar, Texture) else from_array(exemplar)
         self.known = None if known is None else torch.from_numpy(np.asarray(known, bool))
+        if self.known is not None and tuple(self.known.shape) != (self.texture.height, self.texture.width):
+            raise invalid("known", f"{self.known.shape[1]}x{self.known.shape[0]}",
+                          f"the exemplar's size {self.texture.width}x{self.texture.height}")
         self.options = options
         self.schedule = options.schedule()
         self.compute = resolve(options.device, options.precision)
@@ -80,15 +83,15 @@ class Session:
         memory_format = torch.channels_last if self.compute.channels_last else torch.contiguous_format
         self._network = self.encoder.to(self.compute.device, memory_format=memory_format)
 
-    def targets(self, scale: int, compute: Compute | None = None) -> dict[str, Tensor]:
-        """The exemplar's Gram matrices at downsampling factor `scale`, computed once per scale and precision."""
-        compute = compute or self.compute
-        key = (scale, compute.autocast is None)
+    def targets(self, scale: int, fp32: bool = False) -> dict[str, Tensor]:
+        """The exemplar's Gram matrices at downsampling factor `scale`, computed once per scale and precision:
+        the working precision, or fp32 for the losses reported."""
+        key = (scale, fp32)
         if key not in self._targets:
             size = (self.texture.height // scale, self.texture.width // scale)
             image = downsample(self.exemplar, size).to(self.compute.device)[None]
             known = None if self.known is None else covered(self.known, size)
-            with torch.no_grad(), compute.network_context():
+            with torch.no_grad(), (contextlib.nullcontext() if fp32 else self.compute.network_context()):
                 features = self._network(image, tuple(LAYER_WEIGHTS))
             self._targets[key] = {
                 k: gram(v[0], None if known is None else
@@ -110,7 +113,7 @@ class Session:
         for layer, f in self.features(image, tuple(LAYER_WEIGHTS)).items():
             w = None if valid is None else layer_position_weights(valid, self.encoder.stride(layer)).to(f.device)
             grams[layer] = gram(f[0], w)
-        return float(gram_loss(grams, self.targets(1, FP32), LAYER_WEIGHTS))
+        return float(gram_loss(grams, self.targets(1, fp32=True), LAYER_WEIGHTS))
 
     def synthesize(self, layout: Layout, extent: int, callback: Callback = ignore) -> Tensor:
         """Run the configured optimization on any layout; `extent` is the paper's c for the seam init."""
