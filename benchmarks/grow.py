@@ -1,6 +1,6 @@
 """Memory and time per tile of `grow` as the output grows.
 
-    .venv/bin/python benchmarks/grow.py [--sizes 1024,4096,8192] [--tiles 4]
+    .venv/bin/python benchmarks/grow.py [--sizes 1024,4096,8192] [--tiles 3]
 
 For each output size, in its own process: grow the centre 256x256 of a texture (default embark_1.jpg from
 ../shared/textures) with the default `fast` schedule and 256x256 tiles, for the first --tiles tiles
@@ -57,7 +57,7 @@ def run_one(texture: str, size: int, tiles: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--sizes", default="1024,4096,8192")
-    parser.add_argument("--tiles", type=int, default=4)
+    parser.add_argument("--tiles", type=int, default=3)
     parser.add_argument("--texture", default=str(REPO.parent / "shared" / "textures" / "embark_1.jpg"))
     parser.add_argument("--one", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()

@@ -9,9 +9,10 @@ from scipy.sparse.linalg import splu
 from torch import Tensor
 
 NEIGHBOURS = ((0, 1), (0, -1), (1, 0), (-1, 0))
-# Pixels over which the correction fades into the synthesized texture. 4 to 32 all gave seam 0.81-0.84 on
-# the water texture; 16 changed the tile's Gram loss least.
-SEAM_DECAY = 16.0
+# Pixels over which the correction fades into the synthesized texture. On the ten shared textures (right,
+# applied to the same optimized tiles) decay 4, 8 and 16 gave mean seam 1.06, 1.08 and 1.12 and raised the
+# tile's Gram loss by a median 3%, 16% and 67%: the shorter the fade, the less of the texture it touches.
+SEAM_DECAY = 4.0
 
 
 def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, decay: float) -> Tensor:
