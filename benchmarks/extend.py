@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/extend.py compare   # fast vs paper for the same wall-clock budget (right)
     .venv/bin/python benchmarks/extend.py seams     # fast in all four directions, seam fix off and on
     .venv/bin/python benchmarks/extend.py alpha     # seam against the seam init's alpha, fix off
+    .venv/bin/python benchmarks/extend.py rescore   # the seam fix on the saved "off" outputs of `seams`
 
 Every run is its own process, so that peak RSS is that run's. In `compare`, `paper` gets the seconds `fast`
 took on the same texture. In `seams`, one optimization serves both columns: the seam fix is the last step of
@@ -149,6 +150,58 @@ def seams(args) -> None:
     print(f"\nmedian ratios on/off: gram {gram:.3f}, swd {swd:.3f}, time per tile {time_ratio:.3f}")
 
 
+def rescore(args) -> None:
+    """Score the seam fix on the "off" images `seams` saved (what --no-seam-correction writes), applying the
+    correction exactly as synthesis does; no optimization is run, so it takes seconds per texture."""
+    import torch
+
+    import deeptiling
+    from deeptiling.evaluation import evaluate
+    from deeptiling.poisson import SEAM_DECAY, seam_correction
+
+    columns = ["fix_seconds", "seam_off", "seam_on", "gram_off", "gram_on", "swd_off", "swd_on"]
+    rows, runs = [], []
+    print(f"seam fix (decay {SEAM_DECAY:g} px) on the saved seam-off outputs, {args.size}² crops\n")
+    for path in textures(args.textures):
+        pixels = deeptiling.load(path).pixels
+        side = min(args.size, *pixels.shape[:2])
+        top, left = (pixels.shape[0] - side) // 2, (pixels.shape[1] - side) // 2
+        session = deeptiling.Session(pixels[top: top + side, left: left + side, :3])
+        for direction in args.directions.split(","):
+            off = deeptiling.load(REPO / "benchmarks" / "out" / f"{path.stem}_{direction}_fast_off.png")
+            box = {"right": (0, 0), "down": (0, 0), "left": (off.width - side, 0), "up": (0, off.height - side)}
+            x, y = box[direction]
+            known = torch.zeros(off.height, off.width, dtype=torch.bool)
+            known[y: y + side, x: x + side] = True
+            start = time.perf_counter()
+            fixed = seam_correction(off.rgb(), known, ~known, SEAM_DECAY)
+            r = {"fix_seconds": time.perf_counter() - start}
+            on = off.pixels.copy()
+            on[~known.numpy()] = off.encode(fixed)[~known.numpy()]
+            for suffix, image in (("_off", off), ("_on", deeptiling.from_array(on))):
+                e = evaluate(session, image, (x, y, side, side))
+                r.update({f"seam{suffix}": e.seam_mean, f"gram{suffix}": e.gram, f"swd{suffix}": e.swd})
+            deeptiling.save(on, REPO / "benchmarks" / "out" / f"{path.stem}_{direction}_fast_on.png")
+            runs.append((path.name, direction, r))
+            rows.append([f"{path.name} ({side}²)", direction] + [fmt(c, r[c]) for c in columns])
+    table(["texture", "direction", *columns], rows)
+    print()
+    table(["mean", *columns], [[d] + [fmt(c, statistics.mean(r[c] for _, dd, r in runs if d in ("all", dd)))
+                                      for c in columns] for d in args.directions.split(",") + ["all"]])
+    for fix in ("off", "on"):
+        per_texture = {}
+        for name, _, r in runs:
+            per_texture.setdefault(name, []).append(r[f"seam_{fix}"])
+        worst = max(per_texture, key=lambda n: statistics.mean(per_texture[n]))
+        print(f"\nfix {fix}: seam mean over textures and directions "
+              f"{statistics.mean(v for vs in per_texture.values() for v in vs):.2f}; worst texture {worst} "
+              f"{statistics.mean(per_texture[worst]):.2f}", end="")
+    gram = statistics.median(r["gram_on"] / r["gram_off"] for _, _, r in runs)
+    swd = statistics.median(r["swd_on"] / r["swd_off"] for _, _, r in runs)
+    print(f"\nmedian ratios on/off: gram {gram:.3f}, swd {swd:.3f}; the fix took "
+          f"{statistics.median(r['fix_seconds'] for _, _, r in runs):.2f} s median")
+
+
 def alpha(args) -> None:
     import math
 
@@ -168,7 +221,7 @@ def alpha(args) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("mode", choices=("compare", "seams", "alpha", "one"))
+    parser.add_argument("mode", choices=("compare", "seams", "alpha", "rescore", "one"))
     parser.add_argument("--textures", default=str(REPO.parent / "shared" / "textures"))
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--directions", default="right,left,up,down")
@@ -181,7 +234,7 @@ def main() -> None:
     if args.mode == "one":
         print(json.dumps(run_one(args.texture, args.size, args.direction, json.loads(args.fields), args.fix_both)))
     else:
-        {"compare": compare, "seams": seams, "alpha": alpha}[args.mode](args)
+        {"compare": compare, "seams": seams, "alpha": alpha, "rescore": rescore}[args.mode](args)
 
 
 if __name__ == "__main__":
