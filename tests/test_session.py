@@ -100,3 +100,20 @@ def test_the_reported_losses_score_merged_image_and_tile(texture, encoder):
 def test_too_small_an_image_names_the_minimum(encoder):
     with pytest.raises(DeeptilingError, match=r"image: 20x30 is too small; the network needs at least 32x32"):
         Session(stripes(30, 20), TINY, encoder=encoder)
+
+
+def test_pixels_outside_the_valid_region_are_not_left_black(texture, encoder, monkeypatch):
+    """The network sees them through its 3x3 convolutions, so they hold the init, not zeros."""
+    from deeptiling import synthesis
+
+    seen = []
+    original = synthesis.Objective.__init__
+
+    def spy(self, layout, *args, **kwargs):
+        seen.append(layout)
+        original(self, layout, *args, **kwargs)
+
+    monkeypatch.setattr(synthesis.Objective, "__init__", spy)
+    session(texture, encoder).extend(ExtendSpec("right", (1, 0.5)))  # the lower right quarter is invalid
+    invalid = ~seen[0].valid
+    assert invalid.any() and (seen[0].canvas[:, invalid] > 0).float().mean() > 0.99

@@ -154,6 +154,9 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
             free = initial(stage, options.init, alpha * scale, generator)
         else:
             free = F.interpolate(current[None], size=stage.size, mode="bilinear", align_corners=False)[0]
+        # Pixels outside the valid region are never scored, but the 3x3 convolutions next to it see them:
+        # they hold the init's mirror and noise (or the coarser stage's result), not black.
+        stage = Layout(torch.where(stage.valid, stage.canvas, free.cpu()), stage.known, stage.synth)
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
         objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight)
         if deadline is None or time.perf_counter() < deadline:
