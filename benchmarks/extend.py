@@ -120,6 +120,26 @@ def compare(args) -> None:
           f"median {statistics.median(tiles):.1e}, worst {max(tiles):.1e} (tile)")
 
 
+def summarize(rows: list[list[str]], runs: list[tuple[str, str, dict]], columns: list[str],
+              directions: str) -> None:
+    """The per-run table, the means per direction, the seam means and worst texture, the on/off ratios."""
+    table(["texture", "direction", *columns], rows)
+    print()
+    table(["mean", *columns], [[d] + [fmt(c, statistics.mean(r[c] for _, dd, r in runs if d in ("all", dd)))
+                                      for c in columns] for d in directions.split(",") + ["all"]])
+    for fix in ("off", "on"):
+        per_texture: dict[str, list[float]] = {}
+        for name, _, r in runs:
+            per_texture.setdefault(name, []).append(r[f"seam_{fix}"])
+        worst = max(per_texture, key=lambda n: statistics.mean(per_texture[n]))
+        print(f"\nfix {fix}: seam mean over textures and directions "
+              f"{statistics.mean(v for vs in per_texture.values() for v in vs):.2f}; worst texture {worst} "
+              f"{statistics.mean(per_texture[worst]):.2f}", end="")
+    gram = statistics.median(r["gram_on"] / r["gram_off"] for _, _, r in runs)
+    swd = statistics.median(r["swd_on"] / r["swd_off"] for _, _, r in runs)
+    print(f"\nmedian ratios on/off: gram {gram:.3f}, swd {swd:.3f}")
+
+
 def seams(args) -> None:
     columns = ["seconds", "fix_seconds", "seam_off", "seam_on", "gram_off", "gram_on", "swd_off", "swd_on"]
     rows, all_runs = [], []
@@ -129,25 +149,9 @@ def seams(args) -> None:
             r = spawn(path, args.size, direction, {"preset": "fast"}, fix_both=True)
             all_runs.append((path.name, direction, r))
             rows.append([f"{path.name} ({r['side']}²)", direction] + [fmt(c, r[c]) for c in columns])
-    table(["texture", "direction", *columns], rows)
-    print()
-    summary = []
-    for direction in args.directions.split(",") + ["all"]:
-        runs = [r for _, d, r in all_runs if direction in ("all", d)]
-        summary.append([direction] + [fmt(c, statistics.mean(r[c] for r in runs)) for c in columns])
-    table(["mean", *columns], summary)
-    for fix in ("off", "on"):
-        per_texture = {}
-        for name, _, r in all_runs:
-            per_texture.setdefault(name, []).append(r[f"seam_{fix}"])
-        worst = max(per_texture, key=lambda n: statistics.mean(per_texture[n]))
-        print(f"\nfix {fix}: seam mean over textures and directions "
-              f"{statistics.mean(v for vs in per_texture.values() for v in vs):.2f}; worst texture {worst} "
-              f"{statistics.mean(per_texture[worst]):.2f}", end="")
-    gram = statistics.median(r["gram_on"] / r["gram_off"] for _, _, r in all_runs)
-    swd = statistics.median(r["swd_on"] / r["swd_off"] for _, _, r in all_runs)
+    summarize(rows, all_runs, columns, args.directions)
     time_ratio = statistics.median((r["seconds"] + r["fix_seconds"]) / r["seconds"] for _, _, r in all_runs)
-    print(f"\nmedian ratios on/off: gram {gram:.3f}, swd {swd:.3f}, time per tile {time_ratio:.3f}")
+    print(f"time per tile on/off: {time_ratio:.3f}")
 
 
 def rescore(args) -> None:
@@ -184,22 +188,8 @@ def rescore(args) -> None:
             deeptiling.save(on, REPO / "benchmarks" / "out" / f"{path.stem}_{direction}_fast_on.png")
             runs.append((path.name, direction, r))
             rows.append([f"{path.name} ({side}²)", direction] + [fmt(c, r[c]) for c in columns])
-    table(["texture", "direction", *columns], rows)
-    print()
-    table(["mean", *columns], [[d] + [fmt(c, statistics.mean(r[c] for _, dd, r in runs if d in ("all", dd)))
-                                      for c in columns] for d in args.directions.split(",") + ["all"]])
-    for fix in ("off", "on"):
-        per_texture = {}
-        for name, _, r in runs:
-            per_texture.setdefault(name, []).append(r[f"seam_{fix}"])
-        worst = max(per_texture, key=lambda n: statistics.mean(per_texture[n]))
-        print(f"\nfix {fix}: seam mean over textures and directions "
-              f"{statistics.mean(v for vs in per_texture.values() for v in vs):.2f}; worst texture {worst} "
-              f"{statistics.mean(per_texture[worst]):.2f}", end="")
-    gram = statistics.median(r["gram_on"] / r["gram_off"] for _, _, r in runs)
-    swd = statistics.median(r["swd_on"] / r["swd_off"] for _, _, r in runs)
-    print(f"\nmedian ratios on/off: gram {gram:.3f}, swd {swd:.3f}; the fix took "
-          f"{statistics.median(r['fix_seconds'] for _, _, r in runs):.2f} s median")
+    summarize(rows, runs, columns, args.directions)
+    print(f"the fix took {statistics.median(r['fix_seconds'] for _, _, r in runs):.2f} s median")
 
 
 def alpha(args) -> None:
