@@ -167,6 +167,13 @@ def _check_pair(name: str, value, allowed: str) -> tuple[int, int]:
     return tuple(value)
 
 
+def _check_tile(value) -> tuple[int, int]:
+    tile = _check_pair("tile", value, "WIDTHxHEIGHT, positive integers")
+    if min(tile) < 16:
+        raise invalid("tile", tile, "at least 16x16 pixels")
+    return tile
+
+
 @dataclass(frozen=True)
 class GrowSpec:
     """The output of `grow` and how it is cut into tiles."""
@@ -181,9 +188,7 @@ class GrowSpec:
         object.__setattr__(self, "size", _check_pair("size", self.size, "WIDTHxHEIGHT, positive integers"))
         _check_choice("anchor", self.anchor, tuple(ANCHORS))
         if self.tile is not None:
-            object.__setattr__(self, "tile", _check_pair("tile", self.tile, "WIDTHxHEIGHT, positive integers"))
-            if min(self.tile) < 16:
-                raise invalid("tile", self.tile, "at least 16x16 pixels")
+            object.__setattr__(self, "tile", _check_tile(self.tile))
 
 
 @dataclass(frozen=True)
@@ -198,6 +203,4 @@ class FillSpec:
 
     def __post_init__(self):
         if self.tile is not None:
-            object.__setattr__(self, "tile", _check_pair("tile", self.tile, "WIDTHxHEIGHT, positive integers"))
-            if min(self.tile) < 16:
-                raise invalid("tile", self.tile, "at least 16x16 pixels")
+            object.__setattr__(self, "tile", _check_tile(self.tile))

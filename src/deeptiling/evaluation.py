@@ -131,13 +131,7 @@ def evaluate(session: Session, result: Texture, region: Box | None = None, synth
         profile = seam_profile(rgb, seam, seam_baseline(ex_rgb, seam.orientation))
         profiles[seam.name] = profile
         scores.append(SeamScore(seam.name, seam.orientation, seam.at, seam.start, seam.end, float(profile.mean())))
-    mask = torch.from_numpy(synthesized)
-    return Evaluation(
-        size=(result.width, result.height), exemplar_box=box,
-        gram=session.loss(rgb, mask), swd=swd(session, rgb, mask), lbp=lbp_distance(
-            _grey(rgb), synthesized, _grey(ex_rgb)),
-        copy=copy_fraction(rgb, synthesized, ex_rgb), seams=tuple(scores), profiles=profiles,
-        synthesized=synthesized)
+    return _scored(session, result, rgb, synthesized, box, tuple(scores), profiles)
 
 
 def _evaluate_fill(session: Session, result: Texture, synthesized: np.ndarray) -> Evaluation:
@@ -145,12 +139,18 @@ def _evaluate_fill(session: Session, result: Texture, synthesized: np.ndarray) -
     valid = np.ones(synthesized.shape, bool)
     profile = boundary_profile(rgb, synthesized, valid, ex_rgb)
     score = SeamScore("boundary", "boundary", 0, 0, len(profile), float(profile[:, 2].mean()))
+    return _scored(session, result, rgb, synthesized, None, (score,), {"boundary": profile})
+
+
+def _scored(session: Session, result: Texture, rgb: Tensor, synthesized: np.ndarray, box: Box | None,
+            seams: tuple[SeamScore, ...], profiles: dict) -> Evaluation:
+    """The region metrics of the `synthesized` pixels, with the seams already scored."""
     mask = torch.from_numpy(synthesized)
+    ex_rgb = session.exemplar
     return Evaluation(
-        size=(result.width, result.height), exemplar_box=None, gram=session.loss(rgb, mask),
+        size=(result.width, result.height), exemplar_box=box, gram=session.loss(rgb, mask),
         swd=swd(session, rgb, mask), lbp=lbp_distance(_grey(rgb), synthesized, _grey(ex_rgb)),
-        copy=copy_fraction(rgb, synthesized, ex_rgb), seams=(score,), profiles={"boundary": profile},
-        synthesized=synthesized)
+        copy=copy_fraction(rgb, synthesized, ex_rgb), seams=seams, profiles=profiles, synthesized=synthesized)
 
 
 def _grey(rgb: Tensor) -> np.ndarray:

@@ -74,7 +74,7 @@ class Session:
             m = self.encoder.min_size
             raise DeeptilingError(f"image: {self.texture.width}x{self.texture.height} is too small; the network "
                                   f"needs at least {m}x{m} pixels (pool4 must keep 2x2 positions)")
-        if self.known is not None and layer_position_weights(self.known, self.encoder.stride("pool4")).sum() == 0:
+        if self.known is not None and not self._has_deepest_cell(self.known):
             s = self.encoder.stride("pool4")
             raise DeeptilingError(f"exemplar: too little known texture; it needs at least one fully known {s}x{s} "
                                   "block (pass another image with --exemplar)")
@@ -131,8 +131,11 @@ class Session:
         size = (self.texture.height // scale, self.texture.width // scale)
         if min(size) < self.encoder.min_size:
             return False
-        return self.known is None or bool(
-            layer_position_weights(covered(self.known, size), self.encoder.stride("pool4")).sum() > 0)
+        return self.known is None or self._has_deepest_cell(covered(self.known, size))
+
+    def _has_deepest_cell(self, known: Tensor) -> bool:
+        """Whether `known` holds a whole pool4 cell, so every layer has a statistic."""
+        return bool(layer_position_weights(known, self.encoder.stride("pool4")).sum() > 0)
 
     def extend(self, spec: ExtendSpec = ExtendSpec(), callback: Callback = ignore) -> Extension:
         """Merge a new tile with the original on one side and synthesize it (the paper's deep tiling)."""
