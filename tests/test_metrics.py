@@ -7,8 +7,9 @@ from scipy import ndimage
 
 from conftest import TINY, stripes
 from deeptiling import DeeptilingError, Session, from_array
-from deeptiling.metrics import (Seam, box_seams, chi_square, copy_fraction, find_exemplar, lbp_distance,
-                                seam_score, sliced_wasserstein, unit_directions)
+from deeptiling.metrics import (Seam, band_offsets, boundary_band, box_seams, chi_square, copy_fraction,
+                                find_exemplar, lbp_distance, seam_band, seam_baseline, seam_score,
+                                sliced_wasserstein, unit_directions)
 from deeptiling.evaluation import evaluate, swd
 
 
@@ -42,7 +43,51 @@ def test_different_images_score_above_zero(encoder):
 def test_hard_cut_between_two_textures_is_a_visible_seam():
     a, b = smooth_field(128, 64, seed=1), stripes(128, 64, seed=2)
     cut = from_array(np.concatenate([a, b], axis=1)).rgb()
-    assert seam_score(cut, Seam("vertical", 64, 0, 128), from_array(a).rgb()) > 3
+    assert seam_score(cut, Seam("vertical", 64, 0, 128), from_array(a).rgb(), right_of(64, 128, 128)) > 3
+
+
+def right_of(x: int, height: int, width: int) -> np.ndarray:
+    """A synthesized mask: every column from `x` on."""
+    mask = np.zeros((height, width), bool)
+    mask[:, x:] = True
+    return mask
+
+
+@pytest.mark.parametrize("inside", [1, 2, 3])
+def test_a_cut_moved_inside_the_tile_still_scores_as_a_seam(inside):
+    # The tile continues the original seamlessly for `inside` columns, then cuts to another texture.
+    a, b = smooth_field(128, 128, seed=1), smooth_field(128, 128, seed=2)
+    cut = from_array(np.concatenate([a[:, :64 + inside], b[:, 64 + inside:]], axis=1)).rgb()
+    seam, synthesized = Seam("vertical", 64, 0, 128), right_of(64, 128, 128)
+    assert seam_score(cut, seam, from_array(a[:, :64]).rgb(), synthesized) > 3
+    offsets = band_offsets(seam, synthesized)
+    assert offsets == (0, 1, 2, 3)  # the pairs inside the known half are the exemplar's own, not scored
+    band = seam_band(cut, seam, seam_baseline(from_array(a[:, :64]).rgb(), "vertical"), offsets).mean(1)
+    assert int(band.argmax()) == inside and band[0] < 1.5
+
+
+def test_the_band_covers_both_sides_of_a_seam_between_two_synthesized_tiles():
+    synthesized = np.ones((32, 32), bool)
+    assert band_offsets(Seam("vertical", 16, 0, 32), synthesized) == (-3, -2, -1, 0, 1, 2, 3)
+    assert band_offsets(Seam("horizontal", 1, 0, 32), synthesized) == (0, 1, 2, 3)  # the image's edge
+
+
+@pytest.mark.parametrize("inside", [0, 1])
+def test_a_filled_hole_whose_cut_lies_inside_it_scores_as_a_seam(inside):
+    # A square hole in a smooth field, filled with stripes from `inside` pixels in: the ring of filled pixels
+    # next to the boundary continues the field, so only the band sees the cut.
+    field, other = smooth_field(96, 96, seed=5), smooth_field(96, 96, seed=6)
+    missing = np.zeros((96, 96), bool)
+    missing[24:72, 24:72] = True
+    core = np.zeros_like(missing)
+    core[24 + inside: 72 - inside, 24 + inside: 72 - inside] = True
+    filled = from_array(np.where(core[..., None], other, field)).rgb()
+    band = boundary_band(filled, missing, np.ones_like(missing), from_array(field).rgb())
+    means = [float(rows[:, 2].mean()) for rows in band]
+    assert int(np.argmax(means)) == inside and max(means) > 3
+    assert len(band[0]) == 4 * 48  # every known-filled pair of the square's sides
+    seamless = boundary_band(from_array(field).rgb(), missing, np.ones_like(missing), from_array(field).rgb())
+    assert max(float(rows[:, 2].mean()) for rows in seamless) < 1.5
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -50,9 +95,12 @@ def test_a_seamless_texture_split_in_two_scores_about_one(seed):
     whole = smooth_field(512, 128, seed=seed)
     rgb = from_array(whole).rgb()
     left = from_array(whole[:, :64]).rgb()
-    assert 0.8 < seam_score(rgb, Seam("vertical", 64, 0, 512), left) < 1.25
+    # The band is the worst of four pairs, so a seamless split scores a little above 1.
+    assert 0.8 < seam_score(rgb, Seam("vertical", 64, 0, 512), left, right_of(64, 512, 128)) < 1.3
     top = from_array(whole[:256]).rgb()
-    assert 0.8 < seam_score(rgb, Seam("horizontal", 256, 0, 128), top) < 1.25
+    below = np.zeros((512, 128), bool)
+    below[256:] = True
+    assert 0.8 < seam_score(rgb, Seam("horizontal", 256, 0, 128), top, below) < 1.3
 
 
 def test_a_verbatim_copy_is_detected_and_noise_is_not():

@@ -53,13 +53,16 @@ def test_heat_colours():
 def test_json_is_stable_and_documented(scored):
     _, _, e = scored
     data = json.loads(e.to_json())
-    assert data["version"] == JSON_VERSION == 1
+    assert data["version"] == JSON_VERSION == 2
     assert set(data) == {"version", "size", "exemplar_box", "metrics", "seams"}
     assert set(data["metrics"]) == {"gram", "swd", "lbp", "copy", "seam", "seam_median", "seam_worst", "seconds",
                                     "peak_memory_mb"}
     assert data["metrics"]["seconds"] is None  # not made by extend
     assert data["seams"][0]["name"] == "right" and data["seams"][0]["at"] == 64
-    assert e.to_json() == e.to_json()
+    seam = data["seams"][0]
+    assert seam["offsets"] == [0, 1, 2, 3]  # the band: the seam's pair and three more inside the new tile
+    assert seam["score"] == max(seam["band"]) and seam["at_seam"] == seam["band"][0]
+    assert data["metrics"]["seam"] == pytest.approx(seam["score"])
     documented = (Path(__file__).parents[1] / "docs" / "evaluate.md").read_text()
     for key in list(data["metrics"]) + list(data["seams"][0]):
         assert f"`{key}`" in documented

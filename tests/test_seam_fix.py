@@ -13,7 +13,7 @@ from deeptiling.layouts import extend_layout
 from deeptiling.metrics import Seam, seam_score
 from deeptiling.poisson import seam_correction
 from deeptiling.statistics import gram, gram_loss, layer_position_weights
-from deeptiling.synthesis import LAYER_WEIGHTS, RANGE_PENALTY, Objective
+from deeptiling.synthesis import LAYER_WEIGHTS, RANGE_PENALTY, Layout, Objective, upsample_synthesized
 from test_metrics import smooth_field
 
 
@@ -31,9 +31,9 @@ def test_the_fix_removes_a_seam_made_on_purpose():
     rgb, canvas, known = halves(0.3)
     seam = Seam("vertical", 64, 0, 128)
     exemplar = rgb[:, :, :64]
-    before = seam_score(canvas, seam, exemplar)
+    before = seam_score(canvas, seam, exemplar, (~known).numpy())
     fixed = seam_correction(canvas, known, ~known, decay=16)
-    after = seam_score(fixed, seam, exemplar)
+    after = seam_score(fixed, seam, exemplar, (~known).numpy())
     assert before > 5 and after < 1.5
     assert torch.equal(fixed[:, :, :64], canvas[:, :, :64])  # the original is untouched
     # The correction fades: far from the seam the new pixels keep their values.
@@ -68,8 +68,25 @@ def test_the_fix_lowers_the_seam_of_a_real_run(texture, encoder):
         r = s.extend(ExtendSpec("right"))
         runs[fix] = evaluate(s, from_array(r.pixels), r.original, synthesized=r.synthesized)
         assert np.array_equal(r.pixels[:, :48], texture)
-    assert runs[False].seam_mean > 2
-    assert runs[True].seam_mean < 0.6 * runs[False].seam_mean
+    # The pair at the seam is fixed; the band beside it holds the few-iteration tile's own noise, which the
+    # fix must not make worse.
+    assert runs[False].seams[0].at_seam > 2
+    assert runs[True].seams[0].at_seam < 0.6 * runs[False].seams[0].at_seam
+    assert runs[True].seam_mean <= runs[False].seam_mean
+
+
+def test_upsampling_takes_the_first_new_column_from_the_new_pixels_only():
+    # Coarse stage: known pixels 0, synthesized ones 1. Plain bilinear upsampling would start the first fine
+    # column beside the seam at 0.75 (a quarter of the known pixel): the line beside the seam.
+    coarse = torch.zeros(3, 8, 8)
+    coarse[:, :, 4:] = 1
+    synth = torch.zeros(8, 8, dtype=torch.bool)
+    synth[:, 4:] = True
+    plain = torch.nn.functional.interpolate(coarse[None], size=(16, 16), mode="bilinear", align_corners=False)[0]
+    assert plain[0, 0, 8].item() == pytest.approx(0.75)
+    fine = upsample_synthesized(coarse, synth, (16, 16))
+    assert torch.allclose(fine[:, :, 8:], torch.ones(3, 16, 8))
+    assert torch.allclose(fine[:, :, :7], plain[:, :, :7])  # where no new pixel is near: plain upsampling
 
 
 def test_range_penalty_by_hand(encoder):
@@ -95,3 +112,30 @@ def test_region_term_adds_the_new_pixels_own_statistics(encoder):
     region = {k: gram(v[0], layer_position_weights(layout.synth, encoder.stride(k))) for k, v in features.items()}
     expected = paper(free) + 2.0 * gram_loss(region, s.targets(1), LAYER_WEIGHTS)
     assert both(free).item() == pytest.approx(expected.item(), rel=1e-5)
+
+
+def test_the_cropped_objective_is_the_whole_canvas_objective(encoder):
+    # A 32-px strip to synthesize at the right of a 320-px canvas: only the last 124 px + the strip reach it.
+    canvas, ex = torch.rand(3, 48, 320), stripes(48, 48)
+    known = torch.ones(48, 320, dtype=torch.bool)
+    known[:, 288:] = False
+    synth = ~known
+    synth[40:] = False  # and a few pixels neither known nor synthesized
+    layout = Layout(canvas, known, synth)
+    s = Session(ex, TINY, encoder=encoder)
+    objective = Objective(layout, s.targets(1), encoder, s.compute, region_weight=0.5)
+    assert objective.crop == (0, 48, 160, 320) and objective.constant_count["pool4"] > 0
+    free = torch.rand(3, 48, 320, requires_grad=True)
+    loss = objective(free)
+    loss.backward()
+    # By hand: the whole canvas through the network, each statistic over its valid (or synthesized) cells.
+    reference = free.detach().clone().requires_grad_(True)
+    image = torch.where(layout.synth, reference.clamp(0, 1), canvas)
+    features = encoder(image[None], tuple(LAYER_WEIGHTS))
+    merged = {k: gram(v[0], layer_position_weights(layout.valid, encoder.stride(k))) for k, v in features.items()}
+    region = {k: gram(v[0], layer_position_weights(layout.synth, encoder.stride(k))) for k, v in features.items()}
+    expected = (gram_loss(merged, s.targets(1), LAYER_WEIGHTS) + 0.5 * gram_loss(region, s.targets(1), LAYER_WEIGHTS)
+                + objective.range_penalty(reference))
+    expected.backward()
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
+    assert torch.allclose(free.grad, reference.grad, rtol=1e-4, atol=1e-9)

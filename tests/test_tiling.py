@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import os
 import re
@@ -18,8 +19,9 @@ from deeptiling.config import ANCHORS, FillSpec, GrowSpec
 from deeptiling.errors import InvalidParameter
 from deeptiling.metrics import grid_seams
 from deeptiling.statistics import gram
-from deeptiling.tiling import (Canvas, State, box_distance, differences, fill_order, grid, grow_order, window_of,
-                               write_output)
+from deeptiling.events import ignore
+from deeptiling.tiling import (Canvas, State, box_distance, differences, fill_order, grid, grow_order, tile_seed,
+                               window_of, write_output)
 
 
 def test_grid_covers_the_canvas_aligned_to_the_origin():
@@ -77,6 +79,20 @@ def test_grow_output_size_and_exemplar_place_for_every_anchor(encoder, anchor):
 def test_grow_fills_every_pixel_with_texture(encoder):
     r = Session(stripes(32, 32), TINY, encoder=encoder).grow(GrowSpec((64, 64)))
     assert r.pixels[32:].std() > 10 and r.pixels[:, 32:].std() > 10
+
+
+def test_every_grow_tile_starts_from_its_own_noise(encoder, monkeypatch):
+    seeds = []
+    synthesize = Session.synthesize
+
+    def spy(self, layout, extent, callback=ignore, seed=None):
+        seeds.append(seed)
+        return synthesize(self, layout, extent, callback, seed)
+
+    monkeypatch.setattr(Session, "synthesize", spy)
+    Session(stripes(32, 32), dataclasses.replace(TINY, seed=5), encoder=encoder).grow(GrowSpec((64, 64)))
+    assert seeds == [tile_seed(5, i) for i in range(3)] and len(set(seeds)) == 3
+    assert tile_seed(6, 0) not in seeds  # the job's seed changes every tile's
 
 
 @pytest.mark.parametrize("kwargs, message", [

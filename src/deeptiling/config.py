@@ -12,6 +12,9 @@ INITS = ("seam", "noise")
 OPTIMIZERS = ("lbfgs", "adam")
 DEVICES = ("auto", "cpu", "cuda", "mps")
 PRECISIONS = ("auto", "fp32", "bf16")
+# The paper's loss layers, shallow to deep (statistics.PAPER_LAYERS; named here to keep torch out of the CLI's
+# start-up).
+LOSS_LAYERS = ("relu1_1", "pool1", "pool2", "pool3", "pool4")
 
 
 # Where the exemplar sits in a grown output, as fractions of the free space left of and above it.
@@ -44,10 +47,15 @@ class Schedule:
     iterations: tuple[int, ...] = option((120, 80, 32), "optimizer iterations of each stage")
     region_weight: float = option(1.0, "weight of matching the new pixels' own statistics (0: the paper's)")
     seam_correction: bool = option(True, "remove the cut at each seam in the gradient domain")
+    # The deepest of the paper's layers (relu1_1, pool1..pool4) the full-resolution stage matches when coarser
+    # stages came before it; the coarser stages always match all five. "pool4" is the paper's.
+    fine_layers: str = option("pool4", "deepest layer matched at full resolution after coarser stages",
+                              LOSS_LAYERS)
 
     def __post_init__(self):
         _check_choice("optimizer", self.optimizer, OPTIMIZERS)
         _check_positive("learning_rate", self.learning_rate)
+        _check_choice("fine_layers", self.fine_layers, LOSS_LAYERS)
         if not self.scales or any(not isinstance(s, int) or s < 1 for s in self.scales):
             raise invalid("scales", self.scales, "positive integers, e.g. 4,2,1")
         if list(self.scales) != sorted(self.scales, reverse=True):

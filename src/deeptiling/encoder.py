@@ -77,13 +77,19 @@ class Encoder(nn.Module):
         """Pixels per feature position at `layer`: 2 for each pooling layer up to it."""
         return 2 ** sum(1 for n in self.names[: self.names.index(layer) + 1] if n.startswith("pool"))
 
+    def halo(self, layer: str) -> int:
+        """Pixels by which the receptive field of a position at `layer` reaches past its own cell, each side:
+        every 3x3 convolution up to it adds one position of its input's stride."""
+        upto = self.names[: self.names.index(layer) + 1]
+        return sum(self.stride(n) for n in upto if n.startswith("conv"))
+
     def forward(self, image: Tensor, layers: tuple[str, ...]) -> dict[str, Tensor]:
-        """Features of `image` (N, 3, H, W, RGB in [0, 1]) at each named layer."""
+        """Features of `image` (N, 3, H, W, RGB in [0, 1]) at each named layer, in the weights' dtype."""
         unknown = set(layers) - set(self.names)
         if unknown:
             raise ValueError(f"unknown layers {sorted(unknown)}; known: {', '.join(self.names)}")
         last = max(self.names.index(n) for n in layers)
-        x = self.input(image)
+        x = self.input(image.to(self.input.weight.dtype))
         out: dict[str, Tensor] = {}
         for name in self.names[: last + 1]:
             if name.startswith("conv"):

@@ -11,13 +11,13 @@ from torch import Tensor
 
 from .errors import DeeptilingError, invalid
 from .layouts import Box
-from .metrics import (SWD_LAYERS, Seam, boundary_profile, box_seams, copy_fraction, find_exemplar, lbp_distance, seam_baseline,
-                      seam_profile, sliced_wasserstein, unit_directions)
+from .metrics import (SWD_LAYERS, Seam, band_offsets, boundary_band, box_seams, copy_fraction, find_exemplar,
+                      lbp_distance, seam_band, seam_baseline, sliced_wasserstein, unit_directions)
 from .session import Session
 from .statistics import layer_position_weights
 from .texture import Texture
 
-JSON_VERSION = 1
+JSON_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -27,7 +27,14 @@ class SeamScore:
     at: int
     start: int
     end: int
-    score: float
+    score: float  # the band's worst pair: max(band)
+    offsets: tuple[int, ...] = ()  # the band's pairs: 0 at the seam, k that many pixels across it
+    band: tuple[float, ...] = ()  # mean discontinuity of each pair, in the order of `offsets`
+
+    @property
+    def at_seam(self) -> float:
+        """The pair at the seam alone (the score before version 2)."""
+        return self.band[self.offsets.index(0)]
 
 
 @dataclass(frozen=True)
@@ -70,7 +77,7 @@ class Evaluation:
             "metrics": {"gram": self.gram, "swd": self.swd, "lbp": self.lbp, "copy": self.copy,
                         "seam": self.seam_mean, "seam_median": self.seam_median, "seam_worst": self.seam_worst,
                         "seconds": self.seconds, "peak_memory_mb": self.peak_memory_mb},
-            "seams": [asdict(s) for s in self.seams],
+            "seams": [{**asdict(s), "at_seam": s.at_seam} for s in self.seams],
         }
         return json.dumps(_finite(data), indent=2, sort_keys=True)
 
@@ -128,18 +135,24 @@ def evaluate(session: Session, result: Texture, region: Box | None = None, synth
     seam_list = seams if seams is not None else box_seams(box, valid)
     scores, profiles = [], {}
     for seam in seam_list:
-        profile = seam_profile(rgb, seam, seam_baseline(ex_rgb, seam.orientation))
-        profiles[seam.name] = profile
-        scores.append(SeamScore(seam.name, seam.orientation, seam.at, seam.start, seam.end, float(profile.mean())))
+        offsets = band_offsets(seam, synthesized)
+        band = seam_band(rgb, seam, seam_baseline(ex_rgb, seam.orientation), offsets)
+        means = band.mean(1)
+        profiles[seam.name] = band[int(means.argmax())]  # the worst pair, along the seam
+        scores.append(SeamScore(seam.name, seam.orientation, seam.at, seam.start, seam.end, float(means.max()),
+                                offsets, tuple(float(m) for m in means)))
     return _scored(session, result, rgb, synthesized, box, tuple(scores), profiles)
 
 
 def _evaluate_fill(session: Session, result: Texture, synthesized: np.ndarray) -> Evaluation:
     rgb, ex_rgb = result.rgb(), session.exemplar
     valid = np.ones(synthesized.shape, bool)
-    profile = boundary_profile(rgb, synthesized, valid, ex_rgb)
-    score = SeamScore("boundary", "boundary", 0, 0, len(profile), float(profile[:, 2].mean()))
-    return _scored(session, result, rgb, synthesized, None, (score,), {"boundary": profile})
+    band = boundary_band(rgb, synthesized, valid, ex_rgb)
+    offsets = tuple(k for k, rows in enumerate(band) if len(rows))
+    means = [float(band[k][:, 2].mean()) for k in offsets]
+    worst = offsets[int(np.argmax(means))]
+    score = SeamScore("boundary", "boundary", 0, 0, len(band[0]), max(means), offsets, tuple(means))
+    return _scored(session, result, rgb, synthesized, None, (score,), {"boundary": band[worst]})
 
 
 def _scored(session: Session, result: Texture, rgb: Tensor, synthesized: np.ndarray, box: Box | None,

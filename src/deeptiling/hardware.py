@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import contextlib
+import copy
 from dataclasses import dataclass
 
 import torch
 
+from .encoder import Encoder
 from .errors import DeeptilingError
 
 
@@ -15,16 +16,21 @@ class Compute:
     """Where and in which precision the network runs."""
 
     device: torch.device
-    # dtype of the autocast region around the network, or None for plain fp32.
+    # dtype the network runs in during synthesis (bf16), or None for plain fp32.
     autocast: torch.dtype | None
     # channels_last memory format, which oneDNN (CPU) and cuDNN run faster with bf16.
     channels_last: bool
 
-    def network_context(self):
-        """The autocast region the encoder runs in; Gram matrices and losses are computed in fp32 outside it."""
+    def working(self, encoder: Encoder) -> Encoder:
+        """`encoder` (on this device) as synthesis runs it: a bf16 copy where bf16 is used, else itself.
+
+        The same numbers as autocast, whose convolutions run in bf16 too, without casting every weight again
+        on every evaluation (a fifth of an evaluation's time here). Gram matrices and losses stay fp32.
+        """
         if self.autocast is None:
-            return contextlib.nullcontext()
-        return torch.autocast(self.device.type, dtype=self.autocast)
+            return encoder
+        memory_format = torch.channels_last if self.channels_last else torch.contiguous_format
+        return copy.deepcopy(encoder).to(dtype=self.autocast, memory_format=memory_format)
 
     def describe(self) -> str:
         return f"{self.device} {'bf16' if self.autocast else 'fp32'}"

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy import ndimage
 from torch import Tensor
 
 from .errors import DeeptilingError
@@ -70,12 +71,31 @@ def _pair_differences(rgb: Tensor, orientation: str) -> Tensor:
     return (rgb[:, 1:] - rgb[:, :-1]).abs().mean(0)  # (H-1, W)
 
 
-def seam_profile(rgb: Tensor, seam: Seam, baseline: float) -> Tensor:
-    """The local discontinuity along `seam`: |difference across it| per pixel, divided by `baseline`."""
+# A seam is scored over a band: the pair of neighbouring columns (rows) that meet at it and the next
+# SEAM_BAND - 1 pairs on each side that holds synthesized pixels, so a line one pixel inside a tile counts
+# as much as one at the seam itself.
+SEAM_BAND = 4
+
+
+def band_offsets(seam: Seam, synthesized: np.ndarray) -> tuple[int, ...]:
+    """The pair offsets scored for `seam`: 0 is the pair (at - 1, at), k the pair (at - 1 + k, at + k).
+
+    Within SEAM_BAND - 1 of 0, inside the image, and touching a synthesized pixel along the seam: pairs
+    that lie wholly in the known pixels are the exemplar's own and say nothing of the synthesis."""
+    along = synthesized[seam.start: seam.end].T if seam.orientation == "vertical" else \
+        synthesized[:, seam.start: seam.end]  # (across, along)
+    return tuple(k for k in range(1 - SEAM_BAND, SEAM_BAND)
+                 if k == 0 or (0 <= seam.at - 1 + k and seam.at + k < len(along)
+                               and (along[seam.at - 1 + k].any() or along[seam.at + k].any())))
+
+
+def seam_band(rgb: Tensor, seam: Seam, baseline: float, offsets: tuple[int, ...]) -> Tensor:
+    """(len(offsets), seam length): |difference| of each pair of the band per pixel along the seam, over
+    `baseline`."""
     d = _pair_differences(rgb, seam.orientation)
-    line = d[seam.start: seam.end, seam.at - 1] if seam.orientation == "vertical" else \
-        d[seam.at - 1, seam.start: seam.end]
-    return line / baseline
+    lines = [d[seam.start: seam.end, seam.at - 1 + k] if seam.orientation == "vertical" else
+             d[seam.at - 1 + k, seam.start: seam.end] for k in offsets]
+    return torch.stack(lines) / baseline
 
 
 def seam_baseline(exemplar: Tensor, orientation: str) -> float:
@@ -83,9 +103,11 @@ def seam_baseline(exemplar: Tensor, orientation: str) -> float:
     return float(_pair_differences(exemplar, orientation).mean())
 
 
-def seam_score(rgb: Tensor, seam: Seam, exemplar: Tensor) -> float:
-    """Mean discontinuity across the seam relative to the exemplar's interior: 1.0 is as smooth as the texture."""
-    return float(seam_profile(rgb, seam, seam_baseline(exemplar, seam.orientation)).mean())
+def seam_score(rgb: Tensor, seam: Seam, exemplar: Tensor, synthesized: np.ndarray) -> float:
+    """The band's worst mean discontinuity relative to the exemplar's interior: 1.0 is as smooth as the
+    texture, and a line beside the seam scores as one at it."""
+    band = seam_band(rgb, seam, seam_baseline(exemplar, seam.orientation), band_offsets(seam, synthesized))
+    return float(band.mean(1).max())
 
 
 def sliced_wasserstein(a: Tensor, b: Tensor, directions: Tensor) -> float:
@@ -185,18 +207,28 @@ def grid_seams(tiles, exemplar_box, synthesized: np.ndarray) -> list[Seam]:
     return seams
 
 
-def boundary_profile(rgb: Tensor, synthesized: np.ndarray, valid: np.ndarray, exemplar: Tensor) -> Tensor:
-    """For a ragged boundary (a filled hole): every pair of 4-neighbours with one pixel synthesized and the
-    other known, as rows (x, y, ratio) at the known pixel; ratio = the pair's mean absolute colour difference
-    over the exemplar's mean for neighbours in the same direction."""
+def boundary_band(rgb: Tensor, synthesized: np.ndarray, valid: np.ndarray, exemplar: Tensor) -> list[Tensor]:
+    """For a ragged boundary (a filled hole), the band of `seam_band`: for each offset k < SEAM_BAND, every pair
+    of 4-neighbours that crosses from distance k to k + 1 of the known pixels (0: a known pixel and a filled
+    one), as rows (x, y, ratio) at the pair's nearer pixel; ratio = the pair's mean absolute colour difference
+    over the exemplar's mean for neighbours in the same direction. For a straight seam these are exactly the
+    column pairs of `seam_band`."""
     known = valid & ~synthesized
-    rows = []
+    # 0 on known pixels, else the 4-neighbour distance to them, so that a pixel beside the boundary is 1.
+    distance = ndimage.distance_transform_cdt(~known, metric="taxicab") if known.any() else \
+        np.full(known.shape, np.iinfo(np.int32).max)
+    distance = np.where(valid, distance, -1)
+    bands = [[] for _ in range(SEAM_BAND)]
     for orientation in ("vertical", "horizontal"):
         d = _pair_differences(rgb, orientation).numpy() / seam_baseline(exemplar, orientation)
-        a, b = (known[:, :-1], synthesized[:, 1:]) if orientation == "vertical" else (known[:-1], synthesized[1:])
-        c, e = (synthesized[:, :-1], known[:, 1:]) if orientation == "vertical" else (synthesized[:-1], known[1:])
-        for pair, shift in (((a & b), 0), ((c & e), 1)):
-            ys, xs = np.nonzero(pair)
-            kx, ky = (xs + shift, ys) if orientation == "vertical" else (xs, ys + shift)
-            rows.append(np.stack([kx, ky, d[ys, xs]], axis=1))
-    return torch.from_numpy(np.concatenate(rows).astype(np.float32))
+        a, b = (distance[:, :-1], distance[:, 1:]) if orientation == "vertical" else (distance[:-1], distance[1:])
+        near = np.minimum(a, b)
+        crossing = (np.abs(a - b) == 1) & (near >= 0) & (near < SEAM_BAND)
+        ys, xs = np.nonzero(crossing)
+        first = a[ys, xs] < b[ys, xs]  # the nearer pixel is the pair's first one
+        px = np.where(first | (orientation == "horizontal"), xs, xs + 1)
+        py = np.where(first | (orientation == "vertical"), ys, ys + 1)
+        for k in range(SEAM_BAND):
+            at = near[ys, xs] == k
+            bands[k].append(np.stack([px[at], py[at], d[ys[at], xs[at]]], axis=1))
+    return [torch.from_numpy(np.concatenate(rows).astype(np.float32)) for rows in bands]

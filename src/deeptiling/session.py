@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import tempfile
 import time
@@ -81,7 +80,8 @@ class Session:
         self.exemplar = self.texture.rgb()
         self._targets: dict[tuple[int, bool], dict[str, Tensor]] = {}
         memory_format = torch.channels_last if self.compute.channels_last else torch.contiguous_format
-        self._network = self.encoder.to(self.compute.device, memory_format=memory_format)
+        self._network = self.encoder.to(self.compute.device, memory_format=memory_format)  # fp32: reported losses
+        self._working = self.compute.working(self._network)  # what synthesis runs
 
     def targets(self, scale: int, fp32: bool = False) -> dict[str, Tensor]:
         """The exemplar's Gram matrices at downsampling factor `scale`, computed once per scale and precision:
@@ -91,8 +91,8 @@ class Session:
             size = (self.texture.height // scale, self.texture.width // scale)
             image = downsample(self.exemplar, size).to(self.compute.device)[None]
             known = None if self.known is None else covered(self.known, size)
-            with torch.no_grad(), (contextlib.nullcontext() if fp32 else self.compute.network_context()):
-                features = self._network(image, tuple(LAYER_WEIGHTS))
+            with torch.no_grad():
+                features = (self._network if fp32 else self._working)(image, tuple(LAYER_WEIGHTS))
             self._targets[key] = {
                 k: gram(v[0], None if known is None else
                         layer_position_weights(known, self.encoder.stride(k)).to(v.device))
@@ -115,14 +115,15 @@ class Session:
             grams[layer] = gram(f[0], w)
         return float(gram_loss(grams, self.targets(1, fp32=True), LAYER_WEIGHTS))
 
-    def synthesize(self, layout: Layout, extent: int, callback: Callback = ignore) -> Tensor:
-        """Run the configured optimization on any layout; `extent` is the paper's c for the seam init."""
+    def synthesize(self, layout: Layout, extent: int, callback: Callback = ignore, seed: int | None = None) -> Tensor:
+        """Run the configured optimization on any layout; `extent` is the paper's c for the seam init.
+        `seed` seeds the init's noise (default: the options' seed)."""
         alpha = self.options.alpha if self.options.alpha is not None else paper_alpha(extent)
         stages = [(s, n) for s, n in zip(self.schedule.scales, self.schedule.iterations) if self._usable(s)]
         schedule = dataclasses.replace(self.schedule, scales=tuple(s for s, _ in stages),
                                        iterations=tuple(n for _, n in stages))
-        return synthesize(layout, self.targets, self._network, self.compute, schedule, self.options, alpha,
-                          callback)
+        return synthesize(layout, self.targets, self._working, self.compute, schedule, self.options, alpha,
+                          callback, self.options.seed if seed is None else seed)
 
     def _usable(self, scale: int) -> bool:
         """Whether the exemplar still has statistics at every layer when downsampled by `scale`."""

@@ -28,6 +28,35 @@ def gram(features: Tensor, weights: Tensor | None = None) -> Tensor:
     return (f * w) @ f.T / w.sum()
 
 
+def feature_rows(features: Tensor) -> Tensor:
+    """(C, H, W) features as (H*W, C) fp32 rows, one per position. For channels_last features the
+    transposition is free and only the fp32 conversion copies."""
+    return features.permute(1, 2, 0).reshape(-1, features.shape[0]).float()
+
+
+def gram_of_parts(rows: Tensor, parts: Tensor, region: Tensor, constant: Tensor | None = None,
+                  constant_count: int = 0) -> tuple[Tensor, Tensor]:
+    """eq. (1) over several position sets at once, as `gram` with 0/1 weights: the Gram of the positions
+    `parts | region` (plus, if given, `constant`, the sum of outer products of `constant_count` positions
+    computed elsewhere) and the Gram of the `region` positions alone. `parts` and `region` are disjoint
+    index tensors into `rows` (N, C); each outer product is summed once."""
+    a, b = rows[region], rows[parts]
+    region_sum = a.T @ a
+    whole = region_sum + b.T @ b
+    if constant is not None:
+        whole = whole + constant
+    return whole / max(len(a) + len(b) + constant_count, 1), region_sum / max(len(a), 1)
+
+
+def reached(mask: Tensor, halo: int, stride: int) -> Tensor:
+    """The positions of a layer of `stride` whose receptive field (their cell and `halo` pixels around it)
+    holds a pixel of `mask` (H, W); (H // stride, W // stride) bool."""
+    m = mask.float()[None, None]
+    if halo:
+        m = F.max_pool2d(m, 2 * halo + 1, stride=1, padding=halo)
+    return F.max_pool2d(m, stride)[0, 0] > 0
+
+
 def gram_loss(grams: dict[str, Tensor], targets: dict[str, Tensor],
               layer_weights: dict[str, float]) -> Tensor:
     """Eq. (2): sum over layers of w_l / (4 n_f^2) * sum((G_original - G_merged)^2).

@@ -16,7 +16,8 @@ from .events import Callback, StageStarted, Step
 from .hardware import Compute
 from .initialization import noise_init, seam_init
 from .poisson import SEAM_DECAY, seam_correction
-from .statistics import PAPER_LAYERS, PAPER_WEIGHTS, gram, gram_loss, layer_position_weights
+from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, feature_rows, gram_loss, gram_of_parts,
+                         layer_position_weights, reached)
 
 LAYER_WEIGHTS = dict(zip(PAPER_LAYERS, PAPER_WEIGHTS))
 LBFGS_HISTORY = 50
@@ -58,6 +59,21 @@ def downsample(image: Tensor, size: tuple[int, int]) -> Tensor:
     return F.interpolate(image[None], size=size, mode="area")[0]
 
 
+def upsample_synthesized(image: Tensor, synth: Tensor, size: tuple[int, int]) -> Tensor:
+    """Bilinear upsampling of a coarse stage's synthesized pixels (3, h, w) to `size`, from those pixels only.
+
+    Plain bilinear upsampling gives the first fine column beside the seam a quarter of the coarse known
+    pixel next to it, a blurred copy of the original: that column starts as an outlier the Gram loss
+    barely sees, and stays the line beside the seam. Normalized interpolation (Knutsson and Westin 1993,
+    "Normalized and differential convolution") weighs the synthesized pixels alone; where none is near,
+    plain interpolation fills in.
+    """
+    weight = synth.float()[None, None]
+    up = lambda t: F.interpolate(t, size=size, mode="bilinear", align_corners=False)[0]
+    plain, total, part = up(image[None]), up(weight), up(image[None] * weight)
+    return torch.where(total > 1e-6, part / total.clamp_min(1e-6), plain)
+
+
 def covered(mask: Tensor, size: tuple[int, int]) -> Tensor:
     """Downsample a pixel mask to `size`: a coarse pixel is set only if all of it was."""
     return downsample(mask.float()[None], size)[0] > 1 - 1e-6
@@ -71,8 +87,9 @@ class Objective:
     """Eq. (2) of a layout's canvas, with the synthesized pixels as the free variable."""
 
     def __init__(self, layout: Layout, targets: dict[str, Tensor], encoder: Encoder, compute: Compute,
-                 region_weight: float = 0.0):
+                 region_weight: float = 0.0, layers: tuple[str, ...] = PAPER_LAYERS):
         self.layout = layout
+        self.layer_weights = {layer: LAYER_WEIGHTS[layer] for layer in layers}
         self.region_weight = region_weight
         self.targets = targets
         self.encoder = encoder
@@ -80,19 +97,37 @@ class Objective:
         device = compute.device
         self.canvas = layout.canvas.to(device)
         self.synth = layout.synth.to(device)
-        self.position_weights = {
-            layer: layer_position_weights(layout.valid, encoder.stride(layer)).to(device)
-            for layer in LAYER_WEIGHTS}
+        # Only the crop that the synthesized pixels reach is forwarded (exact: see `receptive_crop`); the
+        # positions whose receptive field holds no synthesized pixel never change, so their outer products are
+        # summed once (`constant`). The rest, as index tensors into the crop's feature rows: cells wholly valid
+        # but not wholly synthesized (`rest`), and cells wholly synthesized (`region`).
+        deepest = max(layers, key=encoder.names.index)
+        self.crop = receptive_crop(layout.synth, encoder.stride(deepest) + 2 * encoder.halo(deepest),
+                                   encoder.stride(deepest))
+        y0, y1, x0, x1 = self.crop
+        static = None
+        if (y1 - y0, x1 - x0) != layout.size:
+            with torch.no_grad():
+                static = encoder(self._prepared(self.canvas), tuple(self.layer_weights))
+        self.rest, self.region, self.constant, self.constant_count = {}, {}, {}, {}
+        for layer in self.layer_weights:
+            stride = encoder.stride(layer)
+            valid = layer_position_weights(layout.valid, stride) > 0
+            region = layer_position_weights(layout.synth, stride) > 0
+            moving = valid if static is None else reached(layout.synth, encoder.halo(layer), stride) & valid
+            fixed = (valid & ~moving).flatten()
+            self.constant_count[layer] = int(fixed.sum())
+            if static is not None and self.constant_count[layer]:
+                rows = feature_rows(static[layer][0])[fixed.to(device)]
+                self.constant[layer] = rows.T @ rows
+            cells = (slice(y0 // stride, y1 // stride), slice(x0 // stride, x1 // stride))
+            self.rest[layer] = (moving & ~region)[cells].flatten().nonzero()[:, 0].to(device)
+            self.region[layer] = region[cells].flatten().nonzero()[:, 0].to(device)
         # Departure: the paper matches the merged image's statistics only. Where the new pixels are a small
         # part of the window (fills, grown tiles with context on several sides) that term barely sees them,
         # so a second term matches the statistics of the synthesized positions alone, at the layers where
         # they fill whole cells.
-        self.region_weights = {}
-        if region_weight > 0:
-            for layer in LAYER_WEIGHTS:
-                w = layer_position_weights(layout.synth, encoder.stride(layer)).to(device)
-                if w.sum() > 0:
-                    self.region_weights[layer] = w
+        self.region_layers = [layer for layer in self.layer_weights if region_weight > 0 and len(self.region[layer])]
 
     def image(self, free: Tensor) -> Tensor:
         """The canvas with the synthesized pixels taken from `free`.
@@ -110,19 +145,47 @@ class Objective:
         excess = (free - free.clamp(0, 1))[:, self.synth]
         return excess.pow(2).mean() * RANGE_PENALTY if excess.numel() else free.sum() * 0
 
+    def _prepared(self, image: Tensor) -> Tensor:
+        x = image[None]
+        return x.contiguous(memory_format=torch.channels_last) if self.compute.channels_last else x
+
     def __call__(self, free: Tensor) -> Tensor:
-        x = self.image(free)[None]
-        if self.compute.channels_last:
-            x = x.contiguous(memory_format=torch.channels_last)
-        with self.compute.network_context():
-            features = self.encoder(x, tuple(LAYER_WEIGHTS))
-        grams = {layer: gram(features[layer][0], self.position_weights[layer]) for layer in LAYER_WEIGHTS}
-        loss = gram_loss(grams, self.targets, LAYER_WEIGHTS)
-        if self.region_weights:
-            region = {layer: gram(features[layer][0], w) for layer, w in self.region_weights.items()}
+        y0, y1, x0, x1 = self.crop
+        features = self.encoder(self._prepared(self.image(free)[:, y0:y1, x0:x1]), tuple(self.layer_weights))
+        grams, region = {}, {}
+        for layer in self.layer_weights:
+            grams[layer], region[layer] = gram_of_parts(
+                feature_rows(features[layer][0]), self.rest[layer], self.region[layer],
+                self.constant.get(layer), self.constant_count[layer])
+        loss = gram_loss(grams, self.targets, self.layer_weights)
+        if self.region_layers:
             loss = loss + self.region_weight * gram_loss(
-                region, self.targets, {layer: LAYER_WEIGHTS[layer] for layer in region})
+                region, self.targets, {layer: LAYER_WEIGHTS[layer] for layer in self.region_layers})
         return loss + self.range_penalty(free)
+
+
+def receptive_crop(synth: Tensor, reach: int, cell: int) -> tuple[int, int, int, int]:
+    """(y0, y1, x0, x1): the box of `synth` (H, W) grown by `reach` pixels and clipped to the canvas, its start
+    on the deepest layer's `cell` grid, so the crop's positions are the canvas's.
+
+    With `reach` = a deepest position's receptive field width (cell + 2 halo), every position whose receptive
+    field holds a synthesized pixel has its whole receptive field inside the crop, away from the crop's own
+    padding: its features, and so the loss and its gradient, are those of the whole canvas.
+    """
+    rows, cols = synth.any(1).nonzero()[:, 0], synth.any(0).nonzero()[:, 0]
+    height, width = synth.shape
+    if len(rows) == 0:
+        return 0, height, 0, width
+    y0, x0 = max(0, int(rows[0]) - reach) // cell * cell, max(0, int(cols[0]) - reach) // cell * cell
+    return y0, min(height, int(rows[-1]) + 1 + reach), x0, min(width, int(cols[-1]) + 1 + reach)
+
+
+def stage_layers(schedule: Schedule, scale: int, stages: int) -> tuple[str, ...]:
+    """The paper's layers a stage matches: all of them, except at full resolution after coarser stages, where
+    those up to `schedule.fine_layers`."""
+    if scale != 1 or stages == 1:
+        return PAPER_LAYERS
+    return PAPER_LAYERS[: PAPER_LAYERS.index(schedule.fine_layers) + 1]
 
 
 def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator) -> Tensor:
@@ -133,15 +196,15 @@ def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator)
 
 
 def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, schedule: Schedule,
-               options: Options, alpha: float, callback: Callback) -> Tensor:
+               options: Options, alpha: float, callback: Callback, seed: int) -> Tensor:
     """Optimize `layout`'s synthesized pixels coarse to fine; returns the full-resolution canvas.
 
     `targets_at(scale)` gives the exemplar's Gram matrices at that downsampling factor. Stages whose canvas
     would be smaller than the encoder's minimum are skipped. With `options.time_limit` the best canvas so far
     is kept when time runs out and upsampled to full resolution. `schedule.seam_correction` then applies the
-    gradient-domain seam correction.
+    gradient-domain seam correction. `seed` seeds the init's noise.
     """
-    generator = torch.Generator().manual_seed(options.seed)
+    generator = torch.Generator().manual_seed(seed)
     start = time.perf_counter()
     deadline = start + options.time_limit if options.time_limit else None
     stages = [(s, n) for s, n in zip(schedule.scales, schedule.iterations)
@@ -153,18 +216,21 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
             # Departure: at a coarse stage alpha is per coarse pixel, i.e. the same physical distance.
             free = initial(stage, options.init, alpha * scale, generator)
         else:
-            free = F.interpolate(current[None], size=stage.size, mode="bilinear", align_corners=False)[0]
+            free = upsample_synthesized(current, previous.synth, stage.size)
         # Pixels outside the valid region are never scored, but the 3x3 convolutions next to it see them:
         # they hold the init's mirror and noise (or the coarser stage's result), not black.
         stage = Layout(torch.where(stage.valid, stage.canvas, free.cpu()), stage.known, stage.synth)
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
-        objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight)
+        # Departure (`Schedule.fine_layers`): once coarser stages have laid out the large structure, the
+        # full-resolution stage may match the shallow layers only, which cost a fraction of the network.
+        layers = stage_layers(schedule, scale, len(stages))
+        objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight, layers)
         if deadline is None or time.perf_counter() < deadline:
             free = _optimize(objective, free.to(compute.device), schedule, iterations,
                              lambda it, loss: callback(Step(index, len(stages), it, iterations, loss,
                                                             time.perf_counter() - start)),
                              deadline)
-        current = objective.image(free.to(compute.device)).detach().cpu()
+        current, previous = objective.image(free.to(compute.device)).detach().cpu(), stage
     result = torch.where(layout.known, layout.canvas, current)
     if schedule.seam_correction:
         # Departure (seam fix): the Gram loss hardly sees one bad column, so the cut the optimization leaves

@@ -40,6 +40,12 @@ def grid(size: tuple[int, int], tile: tuple[int, int], origin: tuple[int, int]) 
             for y, ny in zip(ys, ys[1:] + [height]) for x, nx in zip(xs, xs[1:] + [width])]
 
 
+def tile_seed(seed: int, index: int) -> int:
+    """The seed of tile `index`'s noise, derived from the job's `seed` (numpy's SeedSequence): tiles whose
+    windows are alike do not start from the same noise, and a tile's start does not depend on the others."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
 def box_distance(a: Box, b: Box) -> float:
     """Euclidean gap between two boxes; 0 when they touch or overlap."""
     dx = max(b[0] - (a[0] + a[2]), a[0] - (b[0] + b[2]), 0)
@@ -201,7 +207,7 @@ def run_tiles(session, canvas: Canvas, tiles: list[Box], state: State, directory
         if synth.any():
             layout = Layout(Texture(pixels, like.value_range).rgb(), torch.from_numpy(known),
                             torch.from_numpy(synth))
-            rgb = session.synthesize(layout, extent)
+            rgb = session.synthesize(layout, extent, seed=tile_seed(session.options.seed, index))
             pixels[..., :cc][synth] = like.encode(rgb)[synth]
             if alpha:
                 pixels[..., -1][synth] = like.opaque

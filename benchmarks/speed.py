@@ -1,0 +1,229 @@
+"""Speed in network evaluations, old code against new and the patch-based peer, side by side in one run.
+
+    .venv/bin/python benchmarks/speed.py --baseline /path/to/worktree-of-previous-main [--peer] [--grow 2]
+
+The unit is one reference evaluation: a plain `nn.Sequential` of VGG19's convolutions (reflect padding), ReLUs
+and 2x2 average pooling up to pool4, forward and backward of the pool4 output, at 256x512, bf16 autocast and
+channels_last where the CPU has bf16 (fp32 elsewhere); median of 5 after a warm-up, measured at the start and
+the end of the run (the median of both is used). A job's cost is the seconds of the whole command, process
+start to exit, over that unit.
+
+For each shared texture (a centre crop of --size, alpha dropped), each version runs
+`deeptiling extend CROP -o OUT -q` in its own process (PYTHONPATH set to that version's src/); its peak RSS
+is the child's. The peer is Embark's `texture-synthesis` CLI, extending by `--inpaint` with the original as
+the example. Every output is then scored by this checkout's `evaluate` (gram, swd, lbp, the band seam), so
+all are measured the same way. With --grow N, the first N textures are also grown to twice the size in both
+directions (3 tiles: right, below, and the corner with context on three sides); the cost per tile is the
+command's cost over 3.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SKIP = ("mask", "bricks")  # the inpainting mask, and the texture with a hole (a fill benchmark)
+METRICS = ("seconds", "cost", "rss_mb", "gram", "swd", "lbp", "seam", "at_seam")
+
+
+def reference_seconds() -> float:
+    """Median seconds of one reference evaluation (see the module docstring)."""
+    import torch
+    from torch import nn
+
+    from deeptiling.hardware import cpu_has_bf16
+
+    layers, c = [], 3
+    for width, n in zip((64, 128, 256, 512), (2, 2, 4, 4)):
+        for _ in range(n):
+            layers += [nn.Conv2d(c, width, 3, padding=1, padding_mode="reflect"), nn.ReLU()]
+            c = width
+        layers.append(nn.AvgPool2d(2))
+    bf16 = cpu_has_bf16()
+    fmt = torch.channels_last if bf16 else torch.contiguous_format
+    net = nn.Sequential(*layers).to(memory_format=fmt)
+    x = torch.rand(1, 3, 256, 512).contiguous(memory_format=fmt).requires_grad_(True)
+
+    def once() -> float:
+        start = time.perf_counter()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            y = net(x)
+        y.float().sum().backward()
+        return time.perf_counter() - start
+
+    once()
+    return statistics.median(once() for _ in range(5))
+
+
+def timed(cmd: list[str], env: dict | None = None) -> tuple[float, float]:
+    """Run `cmd`; (wall seconds from process start to exit, the child's peak RSS in MB)."""
+    start = time.perf_counter()
+    done = subprocess.run(["/usr/bin/env", "python3", "-c", _RSS, *cmd], capture_output=True, text=True, env=env)
+    seconds = time.perf_counter() - start
+    if done.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)}: {done.stderr.strip().splitlines()[-1:]}")
+    return seconds, float(done.stdout.strip().splitlines()[-1])
+
+
+# A tiny parent that runs the command and prints its peak RSS (ru_maxrss of the children, in MB).
+_RSS = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:]); "
+        "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024); sys.exit(r.returncode)")
+
+
+def deeptiling_cmd(src: Path, args: list[str]) -> tuple[list[str], dict]:
+    env = {**os.environ, "PYTHONPATH": str(src)}
+    return [sys.executable, "-m", "deeptiling.cli", *args], env
+
+
+def peer_extend(crop: Path, out: Path, work: Path) -> tuple[float, float]:
+    """Embark's texture-synthesis: the crop with a black right half to inpaint, the mask white where kept."""
+    import numpy as np
+
+    import deeptiling
+
+    pixels = deeptiling.load(crop).pixels
+    h, w = pixels.shape[:2]
+    canvas = np.zeros((h, 2 * w, pixels.shape[2]), pixels.dtype)
+    canvas[:, :w] = pixels
+    mask = np.zeros((h, 2 * w, 1), np.uint8)
+    mask[:, :w] = 255
+    deeptiling.save(canvas, work / "peer_in.png")
+    deeptiling.save(mask, work / "peer_mask.png")
+    return timed(["texture-synthesis", "--threads", str(os.cpu_count()), "--no-progress", "--inpaint",
+                  str(work / "peer_mask.png"), "--out-size", f"{2 * w}x{h}", "--out", str(out),
+                  "generate", str(work / "peer_in.png")])
+
+
+def score(session, crop_pixels, out: Path) -> dict:
+    import numpy as np
+
+    import deeptiling
+    from deeptiling.evaluation import evaluate
+
+    made = deeptiling.load(out).pixels[..., : crop_pixels.shape[2]]
+    h, w = crop_pixels.shape[:2]
+    made[:, :w] = crop_pixels  # the peer may touch the kept half; the seam is scored against the original
+    synthesized = np.zeros(made.shape[:2], bool)
+    synthesized[:, w:] = True
+    e = evaluate(session, deeptiling.from_array(made), (0, 0, w, h), synthesized=synthesized)
+    return {"gram": e.gram, "swd": e.swd, "lbp": e.lbp, "seam": e.seam_mean, "at_seam": e.seams[0].at_seam}
+
+
+def table(header: list[str], rows: list[list[str]]) -> None:
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
+    for r in rows:
+        print("| " + " | ".join(r) + " |", flush=True)
+
+
+def fmt(column: str, value: float) -> str:
+    if column in ("seconds", "cost"):
+        return f"{value:.1f}"
+    if column == "rss_mb":
+        return f"{value:.0f}"
+    if column in ("lbp",):
+        return f"{value:.4f}"
+    if column in ("seam", "at_seam"):
+        return f"{value:.2f}"
+    return f"{value:.2e}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--baseline", type=Path, required=True, help="a checkout of the previous main")
+    parser.add_argument("--textures", default=str(REPO.parent / "shared" / "textures"))
+    parser.add_argument("--size", type=int, default=256)
+    parser.add_argument("--peer", action="store_true", help="also run Embark's texture-synthesis CLI")
+    parser.add_argument("--grow", type=int, default=0, metavar="N", help="grow tiles on the first N textures")
+    parser.add_argument("--preset", default="fast", help="the new code's preset (the old one runs its default)")
+    parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "speed")
+    args = parser.parse_args()
+
+    import numpy as np
+
+    import deeptiling
+
+    versions = {"old": args.baseline / "src", "new": REPO / "src"}
+    args.out.mkdir(parents=True, exist_ok=True)
+    unit_start = reference_seconds()
+    paths = sorted(p for p in Path(args.textures).iterdir()
+                   if p.suffix.lower() in (".png", ".jpg", ".jpeg") and not any(s in p.name for s in SKIP))
+    results: dict[str, list[dict]] = {}
+    grow_results: dict[str, list[dict]] = {}
+    rows, grow_rows = [], []
+    work = Path(tempfile.mkdtemp(prefix="deeptiling-speed-"))
+    session = None
+    try:
+        for index, path in enumerate(paths):
+            pixels = deeptiling.load(path).pixels
+            side = min(args.size, *pixels.shape[:2])
+            top, left = (pixels.shape[0] - side) // 2, (pixels.shape[1] - side) // 2
+            crop_pixels = np.ascontiguousarray(pixels[top: top + side, left: left + side,
+                                                      : 3 if pixels.shape[2] >= 3 else 1])
+            crop = work / f"{path.stem}.png"
+            deeptiling.save(crop_pixels, crop)
+            session = deeptiling.Session(crop_pixels, deeptiling.Options(precision="fp32"))
+            runs = {}
+            for name, src in versions.items():
+                out = args.out / f"{path.stem}_{name}.png"
+                extra = ["--preset", args.preset] if name == "new" else []
+                runs[name] = timed(*deeptiling_cmd(src, ["extend", str(crop), "-o", str(out), "-q", *extra]))
+                runs[name] = {"seconds": runs[name][0], "rss_mb": runs[name][1], **score(session, crop_pixels, out)}
+            if args.peer:
+                out = args.out / f"{path.stem}_peer.png"
+                seconds, rss = peer_extend(crop, out, work)
+                runs["peer"] = {"seconds": seconds, "rss_mb": rss, **score(session, crop_pixels, out)}
+            for name, r in runs.items():
+                results.setdefault(name, []).append(r)
+            if index < args.grow:
+                for name, src in versions.items():
+                    out = args.out / f"{path.stem}_{name}_grown.png"
+                    extra = ["--preset", args.preset] if name == "new" else []
+                    seconds, rss = timed(*deeptiling_cmd(src, ["grow", str(crop), "--size", f"{2 * side}x{2 * side}",
+                                                               "-o", str(out), "-q", *extra]))
+                    grow_results.setdefault(name, []).append({"seconds": seconds / 3, "rss_mb": rss})
+                    grow_rows.append([path.name, name, f"{seconds / 3:.1f}", str(round(rss))])
+            print(f"{path.name}: " + ", ".join(f"{n} {r['seconds']:.1f} s" for n, r in runs.items()),
+                  file=sys.stderr, flush=True)
+        unit_end = reference_seconds()
+    finally:
+        shutil.rmtree(work)
+    unit = statistics.median([unit_start, unit_end])
+    for name, rs in results.items():
+        for r in rs:
+            r["cost"] = r["seconds"] / unit
+    for name, rs in grow_results.items():
+        for r in rs:
+            r["cost"] = r["seconds"] / unit
+    print(f"unit: one reference evaluation = {unit:.3f} s (start {unit_start:.3f}, end {unit_end:.3f})\n")
+    for i, path in enumerate(paths):
+        for name in results:
+            r = results[name][i]
+            rows.append([path.name, name] + [fmt(c, r[c]) for c in METRICS])
+    table(["texture", "code", *METRICS], rows)
+    print()
+    medians = {name: {c: statistics.median(r[c] for r in rs) for c in METRICS} for name, rs in results.items()}
+    table(["median", *METRICS], [[n] + [fmt(c, m[c]) for c in METRICS] for n, m in medians.items()])
+    old, new = medians["old"], medians["new"]
+    print("\nnew / old, medians: " + ", ".join(f"{c} {new[c] / old[c]:.2f}" for c in METRICS))
+    if grow_results:
+        print()
+        for row in grow_rows:
+            row.insert(3, fmt("cost", float(row[2]) / unit))
+        table(["texture", "code", "seconds per tile", "cost per tile", "rss_mb"], grow_rows)
+        print("\nmedian cost per grow tile: " + ", ".join(
+            f"{n} {statistics.median(r['cost'] for r in rs):.1f}" for n, rs in grow_results.items()))
+    print("\n" + json.dumps({"unit": unit, "medians": medians}), file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
