@@ -50,7 +50,7 @@ def test_progress_bar_shows_scale_iteration_and_loss(capsys, wall, tiny_weights,
     code, _, err = run(capsys, "extend", wall, "-o", tmp_path / "o.png", "--weights", tiny_weights,
                        *FAST[:-1])
     assert code == 0
-    assert "scale 1/1 (96x48)" in err and "loss" in err and "it/s" in err or "s/it" in err
+    assert "scale 1/1 (96x48)" in err and "loss" in err and ("it/s" in err or "s/it" in err)
 
 
 USAGE_ERRORS = [
@@ -158,7 +158,8 @@ def test_sigint_to_a_real_process_exits_cleanly(wall, tiny_weights, tmp_path):
 
     out = tmp_path / "o.png"
     proc = subprocess.Popen([sys.executable, "-m", "deeptiling.cli", "extend", str(wall), "-o", str(out),
-                             "--weights", tiny_weights, "--scales", "1", "--iterations", "100000",
+                             # Adam runs every one of its iterations (L-BFGS may stop early on tiny weights).
+                             "--weights", tiny_weights, "--preset", "paper", "--iterations", "100000",
                              "--precision", "fp32", "--device", "cpu"],
                             stderr=subprocess.PIPE, text=True)
     seen = ""

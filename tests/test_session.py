@@ -7,7 +7,8 @@ import torch
 from conftest import TINY, stripes
 from deeptiling import DeeptilingError, ExtendSpec, Session, StageStarted, Step
 from deeptiling.config import Options
-from deeptiling.synthesis import Objective
+from deeptiling.config import Schedule
+from deeptiling.synthesis import Objective, _optimize
 
 
 def session(image, encoder, **overrides) -> Session:
@@ -72,10 +73,25 @@ def test_multi_scale_reports_each_stage_and_skips_too_small_ones(encoder):
     assert all(e.stages == 2 for e in stages)
 
 
-def test_time_limit_keeps_the_best_so_far(texture, encoder):
+def test_time_limit_stops_the_run(texture, encoder):
     result = session(texture, encoder, iterations=(100_000,), time_limit=0.5).extend()
     assert result.seconds < 10
     assert np.array_equal(result.pixels[:, :48], texture)
+
+
+def test_the_optimizer_returns_the_best_value_seen_not_the_last():
+    # Adam with a huge step on (x - 0.3)^2 from x = 0.31 jumps away: every later value is worse than the start.
+    def objective(x):
+        return (x - 0.3).pow(2).sum()
+
+    losses = []
+    best = _optimize(objective, torch.full((3, 4, 4), 0.31), Schedule("adam", 10.0, (1,), (5,)), 5,
+                     lambda it, loss: losses.append(loss), None)
+    assert len(losses) == 5 and min(losses) == losses[0] and max(losses) > 1
+    assert torch.equal(best, torch.full((3, 4, 4), 0.31))
+    # A deadline already past: the first evaluation stops it, and the start comes back.
+    start = torch.rand(3, 4, 4)
+    assert torch.equal(_optimize(objective, start, Schedule(), 5, lambda *a: None, 0.0), start)
 
 
 def test_only_the_tile_receives_gradients(texture, encoder):

@@ -1,5 +1,6 @@
 import pytest
 import torch
+import torch.nn.functional as F
 
 from deeptiling.statistics import gram, gram_loss, layer_position_weights
 
@@ -45,3 +46,20 @@ def test_position_weights_keep_only_fully_valid_cells():
     assert torch.equal(layer_position_weights(mask, 1), mask.float())
     # Floor, as the network pools: 9 rows at stride 4 give 2 cells.
     assert layer_position_weights(torch.ones(9, 8, dtype=torch.bool), 4).shape == (2, 2)
+
+
+def test_the_loss_is_the_papers_layers_at_a_fifth_each():
+    from deeptiling.synthesis import LAYER_WEIGHTS
+
+    assert LAYER_WEIGHTS == {"relu1_1": 0.2, "pool1": 0.2, "pool2": 0.2, "pool3": 0.2, "pool4": 0.2}
+
+
+def test_the_network_pools_by_averaging():
+    from deeptiling.encoder import Encoder, random_weights
+
+    encoder = Encoder(random_weights(seed=1))
+    out = encoder(torch.rand(1, 3, 32, 32), ("relu1_2", "pool1", "relu4_4", "pool4"))
+    assert torch.allclose(out["pool1"], F.avg_pool2d(out["relu1_2"], 2))
+    assert torch.allclose(out["pool4"], F.avg_pool2d(out["relu4_4"], 2))
+    assert not torch.allclose(out["pool1"], F.max_pool2d(out["relu1_2"], 2))
+    assert encoder.halo("relu1_1") == 1 and encoder.halo("pool2") == 6 and encoder.halo("pool4") == 54

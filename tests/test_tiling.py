@@ -77,8 +77,13 @@ def test_grow_output_size_and_exemplar_place_for_every_anchor(encoder, anchor):
 
 
 def test_grow_fills_every_pixel_with_texture(encoder):
-    r = Session(stripes(32, 32), TINY, encoder=encoder).grow(GrowSpec((64, 64)))
+    s = Session(stripes(32, 32), TINY, encoder=encoder)
+    r = s.grow(GrowSpec((64, 64)))
     assert r.pixels[32:].std() > 10 and r.pixels[:, 32:].std() > 10
+    # Optimized, not left as noise: each grown tile is far closer to the exemplar's statistics than noise.
+    noise = s.loss(torch.rand(3, 32, 32, generator=torch.Generator().manual_seed(0)))
+    for x, y, w, h in r.tiles:
+        assert s.loss(from_array(r.pixels[y: y + h, x: x + w]).rgb()) < 0.5 * noise
 
 
 def test_every_grow_tile_starts_from_its_own_noise(encoder, monkeypatch):
@@ -150,8 +155,11 @@ def test_fill_errors(encoder):
 
 def test_fill_with_another_exemplar_may_fill_everything(encoder):
     image, _ = hole_image()
-    r = Session(stripes(48, 48, seed=5), TINY, encoder=encoder).fill(image, np.ones((64, 64), bool))
+    s = Session(stripes(48, 48, seed=5), TINY, encoder=encoder)
+    r = s.fill(image, np.ones((64, 64), bool))
     assert r.pixels.shape == (64, 64, 3)
+    noise = s.loss(torch.rand(3, 64, 64, generator=torch.Generator().manual_seed(0)))
+    assert s.loss(from_array(r.pixels).rgb()) < 0.5 * noise  # the exemplar's texture, not noise
 
 
 def test_state_round_trip_and_differences(tmp_path):
@@ -171,8 +179,8 @@ def test_write_output_formats_and_the_png_line(tmp_path, monkeypatch):
     write_output(canvas, tmp_path / "o.png")
     assert np.array_equal(load(tmp_path / "o.tif").pixels, pixels)
     assert np.array_equal(load(tmp_path / "o.png").pixels, pixels)
-    monkeypatch.setattr("deeptiling.tiling.PNG_MAX_PIXELS", 1000)
-    with pytest.raises(DeeptilingError, match="too large for .png in bounded memory; write a .tif"):
+    monkeypatch.setattr("deeptiling.texture.PNG_MAX_PIXELS", 1000)
+    with pytest.raises(DeeptilingError, match="too large for .png; write a .tif instead"):
         write_output(canvas, tmp_path / "big.png")
 
 

@@ -228,10 +228,15 @@ def format_table(evaluation) -> str:
 def _run_extend(args: argparse.Namespace) -> int:
     from .session import Session
 
+    from .layouts import extended_size
+
     spec = build_options(ExtendSpec, args)
     options = build_options(Options, args)
     out = _output_path(args, spec.direction)
     image = texture.load(args.input, args.max_pixels)
+    width, height, alpha = extended_size(spec, image.height, image.width)
+    _check_outputs(args, out, width, height, image.pixels.shape[2] + (alpha and not image.has_alpha),
+                   image.pixels.dtype)
     session = Session(image, options)
     with Progress(args.quiet) as progress:
         result = session.extend(spec, progress)
@@ -251,10 +256,24 @@ def _run_extend(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _check_outputs(args: argparse.Namespace, out: Path, width: int, height: int, channels: int, dtype) -> None:
+    """Every file the command will write, checked before any work starts."""
+    texture.check_output(out, width, height, channels, dtype)
+    if args.report:
+        if Path(args.report).suffix.lower() != ".png":
+            raise InvalidParameter(f"report: got {args.report!r}, expected a .png path")
+        texture.check_output(args.report, 1, 1, 3, np.uint8)
+
+
 def _run_evaluate(args: argparse.Namespace) -> int:
+    from .config import check_pair
     from .evaluation import evaluate
     from .session import Session
 
+    if args.tile is not None:
+        check_pair("tile", args.tile, "WIDTHxHEIGHT, positive integers")
+    if args.report:
+        texture.check_output(args.report, 1, 1, 3, np.uint8)
     result = texture.load(args.input, args.max_pixels)
     session = Session(texture.load(args.exemplar, args.max_pixels), build_options(Options, args))
     if args.tile is None:
@@ -329,8 +348,10 @@ def _run_grow(args: argparse.Namespace) -> int:
     spec = build_options(GrowSpec, args)
     options = build_options(Options, args)
     out = _output_path(args, "grown")
-    session = Session(texture.load(args.input, args.max_pixels), options)
-    directory = _state_directory(out)
+    image = texture.load(args.input, args.max_pixels)
+    _check_outputs(args, out, *spec.size, image.pixels.shape[2], image.pixels.dtype)
+    session = Session(image, options)
+    directory = args.state = _state_directory(out)
     with Progress(args.quiet) as progress:
         result = session.grow(spec, directory, args.resume, progress, args.max_tiles)
     return _finish_tiled(args, session, result, out, directory)
@@ -343,12 +364,13 @@ def _run_fill(args: argparse.Namespace) -> int:
     options = build_options(Options, args)
     out = _output_path(args, "filled")
     image = texture.load(args.input, args.max_pixels)
+    _check_outputs(args, out, image.width, image.height, image.pixels.shape[2], image.pixels.dtype)
     missing = _missing(args, image, spec)
     if args.exemplar:
         session = Session(texture.load(args.exemplar, args.max_pixels), options)
     else:
         session = Session(image, options, known=~missing)
-    directory = _state_directory(out)
+    directory = args.state = _state_directory(out)
     with Progress(args.quiet) as progress:
         result = session.fill(image, missing, spec, directory, args.resume, progress, args.max_tiles)
     return _finish_tiled(args, session, result, out, directory, missing)
@@ -371,6 +393,7 @@ def _missing(args, image: texture.Texture, spec: FillSpec) -> np.ndarray:
 
 def build_parser() -> Parser:
     parser = Parser(prog="deeptiling", description="Grow textures tile by tile (Deep Tiling, Toulatzis & Fudos).")
+    parser.add_argument("--debug", action="store_true", help="show the full trace of an internal error")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=Parser)
     extend = commands.add_parser("extend", help="merge a new tile with the texture on one side",
                                  description="Merge a new tile with the texture on one side and synthesize it.")
@@ -423,8 +446,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"deeptiling {args.command}: error: {e}", file=sys.stderr)
         return EXIT_FAILURE
     except KeyboardInterrupt:
-        print(f"deeptiling {args.command}: interrupted; nothing was written", file=sys.stderr)
+        state = getattr(args, "state", None)
+        if state is not None and state.exists():
+            print(f"deeptiling {args.command}: interrupted; the finished tiles are kept in {state}: run the same "
+                  "command with --resume to go on", file=sys.stderr)
+        else:
+            print(f"deeptiling {args.command}: interrupted; nothing was written", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except Exception as e:  # a bug: one line, the trace in a file (or on stderr with --debug)
+        if args.debug:
+            raise
+        import tempfile
+        import traceback
+
+        with tempfile.NamedTemporaryFile("w", prefix="deeptiling-crash-", suffix=".txt", delete=False) as f:
+            traceback.print_exc(file=f)
+        print(f"deeptiling {args.command}: internal error ({type(e).__name__}: {e}); this is a bug, the full trace "
+              f"is in {f.name} (--debug shows it)", file=sys.stderr)
+        return EXIT_FAILURE
 
 
 if __name__ == "__main__":

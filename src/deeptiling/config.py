@@ -12,9 +12,6 @@ INITS = ("seam", "noise")
 OPTIMIZERS = ("lbfgs", "adam")
 DEVICES = ("auto", "cpu", "cuda", "mps")
 PRECISIONS = ("auto", "fp32", "bf16")
-# The paper's loss layers, shallow to deep (statistics.PAPER_LAYERS; named here to keep torch out of the CLI's
-# start-up).
-LOSS_LAYERS = ("relu1_1", "pool1", "pool2", "pool3", "pool4")
 
 
 # Where the exemplar sits in a grown output, as fractions of the free space left of and above it.
@@ -47,19 +44,16 @@ class Schedule:
     iterations: tuple[int, ...] = option((120, 80, 32), "optimizer iterations of each stage")
     region_weight: float = option(1.0, "weight of matching the new pixels' own statistics (0: the paper's)")
     seam_correction: bool = option(True, "remove the cut at each seam in the gradient domain")
-    # The deepest of the paper's layers (relu1_1, pool1..pool4) the full-resolution stage matches when coarser
-    # stages came before it; the coarser stages always match all five. "pool4" is the paper's.
-    fine_layers: str = option("pool4", "deepest layer matched at full resolution after coarser stages",
-                              LOSS_LAYERS)
 
     def __post_init__(self):
         _check_choice("optimizer", self.optimizer, OPTIMIZERS)
         _check_positive("learning_rate", self.learning_rate)
-        _check_choice("fine_layers", self.fine_layers, LOSS_LAYERS)
         if not self.scales or any(not isinstance(s, int) or s < 1 for s in self.scales):
             raise invalid("scales", self.scales, "positive integers, e.g. 4,2,1")
         if list(self.scales) != sorted(self.scales, reverse=True):
             raise invalid("scales", self.scales, "coarse to fine: non-increasing, e.g. 4,2,1")
+        if self.scales[-1] != 1:
+            raise invalid("scales", self.scales, "a last stage at full resolution, 1 (e.g. 4,2,1)")
         if len(self.iterations) != len(self.scales) or any(
                 not isinstance(n, int) or n < 1 for n in self.iterations):
             raise invalid("iterations", self.iterations, f"{len(self.scales)} positive integers, one per scale")
@@ -68,6 +62,8 @@ class Schedule:
 PRESETS = {
     # Coarse-to-fine L-BFGS; the targets are recomputed at each scale. Reaches the paper's loss far sooner.
     "fast": Schedule(),
+    # Previews: the same recipe with fewer iterations, about a third of fast's cost (docs/benchmarks.md).
+    "draft": Schedule(iterations=(60, 20, 8)),
     # As published: Adam, lr 5e-4, 100 000 iterations at full resolution.
     "paper": Schedule("adam", 5e-4, (1,), (100_000,), region_weight=0.0, seam_correction=False),
 }
@@ -165,7 +161,7 @@ def help_of(cls, name: str) -> dict:
     return next(f.metadata for f in fields(cls) if f.name == name)
 
 
-def _check_pair(name: str, value, allowed: str) -> tuple[int, int]:
+def check_pair(name: str, value, allowed: str) -> tuple[int, int]:
     if isinstance(value, int):
         value = (value, value)
     if len(value) == 1:
@@ -176,7 +172,7 @@ def _check_pair(name: str, value, allowed: str) -> tuple[int, int]:
 
 
 def _check_tile(value) -> tuple[int, int]:
-    tile = _check_pair("tile", value, "WIDTHxHEIGHT, positive integers")
+    tile = check_pair("tile", value, "WIDTHxHEIGHT, positive integers")
     if min(tile) < 16:
         raise invalid("tile", tile, "at least 16x16 pixels")
     return tile
@@ -193,7 +189,7 @@ class GrowSpec:
                                           metavar="WxH")
 
     def __post_init__(self):
-        object.__setattr__(self, "size", _check_pair("size", self.size, "WIDTHxHEIGHT, positive integers"))
+        object.__setattr__(self, "size", check_pair("size", self.size, "WIDTHxHEIGHT, positive integers"))
         _check_choice("anchor", self.anchor, tuple(ANCHORS))
         if self.tile is not None:
             object.__setattr__(self, "tile", _check_tile(self.tile))

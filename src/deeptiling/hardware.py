@@ -63,7 +63,8 @@ def resolve(device: str, precision: str) -> Compute:
     dev = pick_device(device)
     if precision == "auto":
         if dev.type == "cuda":
-            bf16 = torch.cuda.is_bf16_supported()
+            # Without this flag PyTorch counts GPUs that only emulate bf16 (pre-Ampere), where it is slow.
+            bf16 = torch.cuda.is_bf16_supported(including_emulation=False)
         else:
             bf16 = dev.type == "cpu" and cpu_has_bf16()
     else:

@@ -29,12 +29,21 @@ def tile_size(spec: ExtendSpec, height: int, width: int) -> tuple[int, int]:
     return max(1, round(spec.factor[1] * height)), max(1, round(spec.factor[0] * width))
 
 
+def extended_size(spec: ExtendSpec, height: int, width: int) -> tuple[int, int, bool]:
+    """(width, height) of the merged image, and whether part of it stays transparent (a tile narrower than
+    the seam)."""
+    th, tw = tile_size(spec, height, width)
+    if spec.direction in ("right", "left"):
+        return width + tw, height, th < height
+    return width, height + th, tw < width
+
+
 def extend_layout(original: Tensor, spec: ExtendSpec) -> Placement:
     """The paper's merged image: `original` (3, h, w) and a new tile on the side `spec.direction`."""
     _, h, w = original.shape
     th, tw = tile_size(spec, h, w)
     horizontal = spec.direction in ("right", "left")
-    height, width = (h, w + tw) if horizontal else (h + th, w)
+    width, height, _ = extended_size(spec, h, w)
     ox, oy, tx, ty = {"right": (0, 0, w, 0), "left": (tw, 0, 0, 0),
                       "down": (0, 0, 0, h), "up": (0, th, 0, 0)}[spec.direction]
     canvas = torch.zeros(3, height, width)

@@ -122,8 +122,16 @@ class Session:
         stages = [(s, n) for s, n in zip(self.schedule.scales, self.schedule.iterations) if self._usable(s)]
         schedule = dataclasses.replace(self.schedule, scales=tuple(s for s, _ in stages),
                                        iterations=tuple(n for _, n in stages))
-        return synthesize(layout, self.targets, self._working, self.compute, schedule, self.options, alpha,
-                          callback, self.options.seed if seed is None else seed)
+        try:
+            return synthesize(layout, self.targets, self._working, self.compute, schedule, self.options, alpha,
+                              callback, self.options.seed if seed is None else seed)
+        except (torch.OutOfMemoryError, MemoryError, RuntimeError) as e:
+            if not isinstance(e, (torch.OutOfMemoryError, MemoryError)) and "alloc" not in str(e).lower():
+                raise
+            height, width = layout.size
+            raise DeeptilingError(
+                f"memory: out of memory synthesizing a {width}x{height} canvas on {self.compute.describe()}; "
+                "use grow for large outputs (it works tile by tile) or pass a smaller --tile") from None
 
     def _usable(self, scale: int) -> bool:
         """Whether the exemplar still has statistics at every layer when downsampled by `scale`."""
@@ -166,6 +174,8 @@ class Session:
         fx, fy = ANCHORS[spec.anchor]
         box = (round((width - ew) * fx), round((height - eh) * fy), ew, eh)
         tile = spec.tile or (ew, eh)
+        tiling.check_job((width, height), tile, self.texture.pixels.shape[2] * self.texture.pixels.itemsize,
+                         directory)
         cells = [t for t in tiling.grid((width, height), tile, box[:2]) if not _inside(t, box)]
         tiles = tiling.grow_order(cells, box)
 
@@ -174,7 +184,7 @@ class Session:
             canvas.write(box, self.texture.pixels, np.ones((eh, ew), bool))
             return canvas
 
-        fingerprint = {"command": "grow", "options": dataclasses.asdict(self.options),
+        fingerprint = {"command": "grow", "options": dataclasses.asdict(self.options), "weights": self._weights_digest(),
                        "spec": dataclasses.asdict(spec), "exemplar": tiling.digest(self.texture.pixels)}
         return self._tiled(directory, resume, fingerprint, tiles, prepare, box, min(ew, eh), self.texture, callback,
                            max_tiles)
@@ -189,6 +199,10 @@ class Session:
         if missing.all() and self.known is not None:
             raise DeeptilingError("mask: every pixel is missing, so there is nothing to learn from; "
                                   "pass an exemplar with --exemplar")
+        if min(image.height, image.width) < self.encoder.min_size:
+            m = self.encoder.min_size
+            raise DeeptilingError(f"image: {image.width}x{image.height} is too small to fill; the network needs at "
+                                  f"least {m}x{m} pixels")
         rows, cols = np.nonzero(missing)
         hole = (int(cols.min()), int(rows.min()), int(cols.max() - cols.min() + 1), int(rows.max() - rows.min() + 1))
         # A hole that fits in one tile is filled in one window; larger ones in a grid from its corner.
@@ -202,11 +216,15 @@ class Session:
             canvas.write((0, 0, image.width, image.height), image.pixels, ~missing)
             return canvas
 
-        fingerprint = {"command": "fill", "options": dataclasses.asdict(self.options),
+        fingerprint = {"command": "fill", "options": dataclasses.asdict(self.options), "weights": self._weights_digest(),
                        "spec": dataclasses.asdict(spec), "image": tiling.digest(image.pixels, missing),
                        "exemplar": tiling.digest(self.texture.pixels, None if self.known is None else self.known.numpy())}
         extent = min(self.texture.width, self.texture.height)
         return self._tiled(directory, resume, fingerprint, tiles, prepare, None, extent, image, callback, max_tiles)
+
+    def _weights_digest(self) -> str:
+        """The network's weights, so a job never resumes with other weights than it started with."""
+        return tiling.digest(*(t.detach().float().cpu().numpy() for t in self.encoder.state_dict().values()))
 
     def _tiled(self, directory, resume, fingerprint, tiles, prepare, box, extent, like, callback,
                max_tiles) -> Tiled:

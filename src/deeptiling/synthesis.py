@@ -87,9 +87,8 @@ class Objective:
     """Eq. (2) of a layout's canvas, with the synthesized pixels as the free variable."""
 
     def __init__(self, layout: Layout, targets: dict[str, Tensor], encoder: Encoder, compute: Compute,
-                 region_weight: float = 0.0, layers: tuple[str, ...] = PAPER_LAYERS):
+                 region_weight: float = 0.0):
         self.layout = layout
-        self.layer_weights = {layer: LAYER_WEIGHTS[layer] for layer in layers}
         self.region_weight = region_weight
         self.targets = targets
         self.encoder = encoder
@@ -101,16 +100,16 @@ class Objective:
         # positions whose receptive field holds no synthesized pixel never change, so their outer products are
         # summed once (`constant`). The rest, as index tensors into the crop's feature rows: cells wholly valid
         # but not wholly synthesized (`rest`), and cells wholly synthesized (`region`).
-        deepest = max(layers, key=encoder.names.index)
+        deepest = max(LAYER_WEIGHTS, key=encoder.names.index)
         self.crop = receptive_crop(layout.synth, encoder.stride(deepest) + 2 * encoder.halo(deepest),
                                    encoder.stride(deepest))
         y0, y1, x0, x1 = self.crop
         static = None
         if (y1 - y0, x1 - x0) != layout.size:
             with torch.no_grad():
-                static = encoder(self._prepared(self.canvas), tuple(self.layer_weights))
+                static = encoder(self._prepared(self.canvas), tuple(LAYER_WEIGHTS))
         self.rest, self.region, self.constant, self.constant_count = {}, {}, {}, {}
-        for layer in self.layer_weights:
+        for layer in LAYER_WEIGHTS:
             stride = encoder.stride(layer)
             valid = layer_position_weights(layout.valid, stride) > 0
             region = layer_position_weights(layout.synth, stride) > 0
@@ -127,7 +126,7 @@ class Objective:
         # part of the window (fills, grown tiles with context on several sides) that term barely sees them,
         # so a second term matches the statistics of the synthesized positions alone, at the layers where
         # they fill whole cells.
-        self.region_layers = [layer for layer in self.layer_weights if region_weight > 0 and len(self.region[layer])]
+        self.region_layers = [layer for layer in LAYER_WEIGHTS if region_weight > 0 and len(self.region[layer])]
 
     def image(self, free: Tensor) -> Tensor:
         """The canvas with the synthesized pixels taken from `free`.
@@ -151,13 +150,13 @@ class Objective:
 
     def __call__(self, free: Tensor) -> Tensor:
         y0, y1, x0, x1 = self.crop
-        features = self.encoder(self._prepared(self.image(free)[:, y0:y1, x0:x1]), tuple(self.layer_weights))
+        features = self.encoder(self._prepared(self.image(free)[:, y0:y1, x0:x1]), tuple(LAYER_WEIGHTS))
         grams, region = {}, {}
-        for layer in self.layer_weights:
+        for layer in LAYER_WEIGHTS:
             grams[layer], region[layer] = gram_of_parts(
                 feature_rows(features[layer][0]), self.rest[layer], self.region[layer],
                 self.constant.get(layer), self.constant_count[layer])
-        loss = gram_loss(grams, self.targets, self.layer_weights)
+        loss = gram_loss(grams, self.targets, LAYER_WEIGHTS)
         if self.region_layers:
             loss = loss + self.region_weight * gram_loss(
                 region, self.targets, {layer: LAYER_WEIGHTS[layer] for layer in self.region_layers})
@@ -178,14 +177,6 @@ def receptive_crop(synth: Tensor, reach: int, cell: int) -> tuple[int, int, int,
         return 0, height, 0, width
     y0, x0 = max(0, int(rows[0]) - reach) // cell * cell, max(0, int(cols[0]) - reach) // cell * cell
     return y0, min(height, int(rows[-1]) + 1 + reach), x0, min(width, int(cols[-1]) + 1 + reach)
-
-
-def stage_layers(schedule: Schedule, scale: int, stages: int) -> tuple[str, ...]:
-    """The paper's layers a stage matches: all of them, except at full resolution after coarser stages, where
-    those up to `schedule.fine_layers`."""
-    if scale != 1 or stages == 1:
-        return PAPER_LAYERS
-    return PAPER_LAYERS[: PAPER_LAYERS.index(schedule.fine_layers) + 1]
 
 
 def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator) -> Tensor:
@@ -221,10 +212,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         # they hold the init's mirror and noise (or the coarser stage's result), not black.
         stage = Layout(torch.where(stage.valid, stage.canvas, free.cpu()), stage.known, stage.synth)
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
-        # Departure (`Schedule.fine_layers`): once coarser stages have laid out the large structure, the
-        # full-resolution stage may match the shallow layers only, which cost a fraction of the network.
-        layers = stage_layers(schedule, scale, len(stages))
-        objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight, layers)
+        objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight)
         if deadline is None or time.perf_counter() < deadline:
             free = _optimize(objective, free.to(compute.device), schedule, iterations,
                              lambda it, loss: callback(Step(index, len(stages), it, iterations, loss,

@@ -94,14 +94,24 @@ def from_array(array: np.ndarray) -> Texture:
         return Texture(np.ascontiguousarray(a))
     if np.issubdtype(a.dtype, np.floating):
         a = a.astype(np.float32)
-        low, high = float(np.nanmin(a)), float(np.nanmax(a))
+        bad = int((~np.isfinite(a)).sum())
+        if bad:
+            raise DeeptilingError(f"image: {bad} pixel values are NaN or infinite; replace them (e.g. by the "
+                                  "neighbours' value) before synthesis")
+        low, high = float(a.min()), float(a.max())
         return Texture(np.ascontiguousarray(a), (low, high if high > low else low + 1.0))
     raise DeeptilingError(f"image: got dtype {a.dtype}, expected uint8, uint16 or float")
 
 
 def _from_pil(image: Image.Image) -> Texture:
     if image.mode.startswith("I"):  # 16-bit (I;16*) or 32-bit integer grey, kept as 16 bits
-        return from_array(np.clip(np.asarray(image), 0, 65535).astype(np.uint16))
+        values = np.asarray(image)
+        if values.size and (values.min() < 0 or values.max() > 65535):
+            raise DeeptilingError(f"image: 32-bit integer values from {values.min()} to {values.max()} do not fit "
+                                  "16 bits; convert it to 16-bit or to a float TIFF")
+        return from_array(values.astype(np.uint16))
+    if image.mode in ("La", "RGBa", "PA"):  # premultiplied alpha, or a palette with alpha: keep the alpha
+        return from_array(np.asarray(image.convert("LA" if image.mode == "La" else "RGBA")))
     if image.mode in ("F", "L", "LA", "RGB", "RGBA"):
         return from_array(np.asarray(image))
     if image.mode == "1":
@@ -167,6 +177,34 @@ def to_pil(pixels: np.ndarray) -> Image.Image:
     return Image.fromarray(pixels[..., 0] if channels == 1 else pixels)
 
 
+# PNG and the other Pillow formats are written from one array in memory; past this many pixels the output must
+# be a (tiled, streamed) TIFF.
+PNG_MAX_PIXELS = 8192 * 8192
+TIFF_SUFFIXES = (".tif", ".tiff")
+
+
+def check_output(path: str | os.PathLike, width: int, height: int, channels: int, dtype) -> None:
+    """Refuse, before any work, an output that could not be written: an unknown extension, a missing or
+    unwritable folder, a format that cannot hold the pixels, or a non-TIFF image over PNG_MAX_PIXELS."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    tiff = suffix in TIFF_SUFFIXES
+    if not tiff and Image.registered_extensions().get(suffix) not in Image.SAVE:
+        raise DeeptilingError(f"output: {path.name!r} has no image extension that can be written (e.g. .png, .tif)")
+    folder = path.parent
+    if not folder.is_dir():
+        raise DeeptilingError(f"output: directory {folder} does not exist")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise DeeptilingError(f"output: directory {folder} is not writable")
+    if tiff:
+        return
+    if width * height > PNG_MAX_PIXELS:
+        raise DeeptilingError(f"output: {width}x{height} is over {PNG_MAX_PIXELS} pixels, too large for "
+                              f"{suffix or 'this format'}; write a .tif instead (streamed tile by tile)")
+    if np.dtype(dtype) == np.float32 and (channels != 1 or Image.registered_extensions()[suffix] != "TIFF"):
+        raise DeeptilingError(f"output: {suffix} cannot hold float pixels; write a .tif to keep them")
+
+
 def save(pixels: np.ndarray, path: str | os.PathLike) -> None:
     """Write `pixels` (H, W, C) to `path` atomically: a temporary file beside it, then a rename."""
     path = Path(path)
@@ -182,12 +220,19 @@ def save(pixels: np.ndarray, path: str | os.PathLike) -> None:
             image.save(f, format=fmt)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600; an output is as readable as any other file
         os.replace(tmp, path)
     except BaseException as e:
         os.unlink(tmp)
         if isinstance(e, (OSError, ValueError)):
             raise DeeptilingError(f"output: cannot write {path} ({e})") from None
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def compose(source: Texture, rgb: Tensor, synthesized: np.ndarray, origin: tuple[int, int]) -> np.ndarray:

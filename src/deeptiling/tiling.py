@@ -11,6 +11,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
+import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -38,6 +40,28 @@ def grid(size: tuple[int, int], tile: tuple[int, int], origin: tuple[int, int]) 
     ys = sorted({0, *range(oy % th, height, th)})
     return [(x, y, min(nx, width) - x, min(ny, height) - y)
             for y, ny in zip(ys, ys[1:] + [height]) for x, nx in zip(xs, xs[1:] + [width])]
+
+
+# More tiles than this is years of work for one machine, and the plan alone would not fit in memory.
+MAX_TILES = 1_000_000
+
+
+def check_job(size: tuple[int, int], tile: tuple[int, int], bytes_per_pixel: int, directory: Path | None) -> None:
+    """Refuse, before any work, a grow whose plan or canvas cannot fit: too many tiles, or a canvas (pixels and
+    known mask) larger than the free space of the disk it goes on."""
+    (width, height), (tw, th) = size, tile
+    tiles = -(-width // tw) * -(-height // th)
+    if tiles > MAX_TILES:
+        raise DeeptilingError(f"size: {width}x{height} in {tw}x{th} tiles is {tiles} tiles, more than {MAX_TILES}; "
+                              "grow a smaller texture or pass a larger --tile")
+    need = width * height * (bytes_per_pixel + 1)
+    where = Path(directory) if directory is not None else Path(tempfile.gettempdir())
+    while not where.exists() and where != where.parent:
+        where = where.parent
+    free = shutil.disk_usage(where).free
+    if need > free:
+        raise DeeptilingError(f"size: {width}x{height} needs {need / 1e9:.1f} GB of disk for its canvas, and {where} "
+                              f"has {free / 1e9:.1f} GB free; grow a smaller texture or write to a larger disk")
 
 
 def tile_seed(seed: int, index: int) -> int:
@@ -108,6 +132,17 @@ class Canvas:
             target.flush()
             del target
 
+    def check(self) -> None:
+        """Refuse a canvas whose files are missing, truncated or of different sizes."""
+        try:
+            shapes = [np.load(path, mmap_mode="r").shape for path in (self.pixels_path, self.known_path)]
+        except (OSError, ValueError) as e:
+            raise DeeptilingError(f"resume: the canvas in {self.pixels_path.parent} is missing or damaged ({e}); "
+                                  "delete the directory to start over") from None
+        if shapes[0][:2] != shapes[1]:
+            raise DeeptilingError(f"resume: the canvas in {self.pixels_path.parent} is damaged (pixels {shapes[0]}, "
+                                  f"known mask {shapes[1]}); delete the directory to start over")
+
     @property
     def shape(self) -> tuple[int, ...]:
         return np.load(self.pixels_path, mmap_mode="r").shape
@@ -142,10 +177,15 @@ class State:
     def load(cls, directory: Path) -> "State":
         try:
             data = json.loads(cls.path(directory).read_text())
-            return cls(data["fingerprint"], data["tiles"], data["done"])
-        except (OSError, ValueError, KeyError) as e:
+            version = data.get("version")
+            state = cls(data["fingerprint"], data["tiles"], data["done"])
+        except (OSError, ValueError, KeyError, AttributeError, TypeError) as e:
             raise DeeptilingError(f"resume: {cls.path(directory)} is unreadable ({e}); delete "
                                   f"{directory} to start over") from None
+        if version != STATE_VERSION:
+            raise DeeptilingError(f"resume: {directory} was written by another version of deeptiling (state "
+                                  f"version {version!r}, this one reads {STATE_VERSION}); delete it to start over")
+        return state
 
 
 def digest(*arrays: np.ndarray | None) -> str:
@@ -176,12 +216,32 @@ def open_job(directory: Path, fingerprint: dict, resume: bool, tiles: int, prepa
         changed = differences(state.fingerprint, fingerprint)
         if changed:
             raise DeeptilingError(f"resume: the options differ from the run in {directory}: {'; '.join(changed)}")
-        return Canvas(directory), state
-    directory.mkdir(parents=True, exist_ok=True)
-    canvas = prepare(directory)
-    state = State(fingerprint, tiles)
-    state.save(directory)
+        canvas = Canvas(directory)
+        canvas.check()
+        return canvas, state
+    if resume:
+        raise DeeptilingError(f"resume: nothing to resume in {directory} (no state.json); run without --resume "
+                              "to start")
+    for other in sorted(directory.parent.glob(f"*/{State.path(directory).name}")):
+        if other.parent != directory and _holds(other.parent, fingerprint):
+            raise DeeptilingError(f"resume: this same job is unfinished in {other.parent}; continue it with --resume "
+                                  "and the output it was started with, or delete that directory to start over")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        canvas = prepare(directory)
+        state = State(fingerprint, tiles)
+        state.save(directory)
+    except OSError as e:
+        raise DeeptilingError(f"output: cannot write the job's state in {directory} ({e.strerror or e})") from None
     return canvas, state
+
+
+def _holds(directory: Path, fingerprint: dict) -> bool:
+    """Whether `directory` holds the state of a job with this fingerprint."""
+    try:
+        return State.load(directory).fingerprint == fingerprint
+    except DeeptilingError:
+        return False
 
 
 def run_tiles(session, canvas: Canvas, tiles: list[Box], state: State, directory: Path, extent: int,
@@ -220,20 +280,16 @@ def run_tiles(session, canvas: Canvas, tiles: list[Box], state: State, directory
     return stop == len(tiles)
 
 
-# PNG is written from one array in memory; past this many pixels the output must be a (tiled, streamed) TIFF.
-PNG_MAX_PIXELS = 8192 * 8192
 TIFF_TILE = 256
 
 
 def write_output(canvas: Canvas, path: Path) -> None:
     """Write the canvas atomically: a tiled TIFF streamed band by band, or any Pillow format from memory."""
-    from .texture import save
+    from .texture import TIFF_SUFFIXES, check_output, save
 
     height, width, channels = canvas.shape
-    if path.suffix.lower() not in (".tif", ".tiff"):
-        if height * width > PNG_MAX_PIXELS:
-            raise DeeptilingError(f"output: {width}x{height} is over {PNG_MAX_PIXELS} pixels, too large for "
-                                  f"{path.suffix or 'this format'} in bounded memory; write a .tif instead")
+    if path.suffix.lower() not in TIFF_SUFFIXES:
+        check_output(path, width, height, channels, np.load(canvas.pixels_path, mmap_mode="r").dtype)
         save(np.concatenate(list(canvas.rows(TIFF_TILE))), path)
         return
     import tifffile

@@ -43,12 +43,34 @@ def load_weights(source: str) -> EncoderWeights:
 
 
 def from_state_dict(state: dict, origin: str) -> EncoderWeights:
-    """Recognize a torchvision VGG19 or a Gatys-normalized Sequential state dict."""
+    """Recognize a torchvision VGG19 or a Gatys-normalized Sequential state dict, and check its shape."""
+    if any(k.endswith("running_mean") for k in state):
+        raise DeeptilingError(f"weights: {origin} is a batch-normalized VGG (e.g. VGG19-BN); the method needs plain "
+                              "VGG19 (torchvision's vgg19 or the normalized weights)")
     if "features.0.weight" in state:
-        return _from_torchvision_state(state, origin)
-    if "0.weight" in state and tuple(state["0.weight"].shape) == (3, 3, 1, 1):
-        return _from_sequential_state(state, origin)
-    raise DeeptilingError(f"weights: {origin} is not a VGG19 state dict (torchvision or normalized Sequential)")
+        weights = _from_torchvision_state(state, origin)
+    elif "0.weight" in state and tuple(state["0.weight"].shape) == (3, 3, 1, 1):
+        weights = _from_sequential_state(state, origin)
+    else:
+        raise DeeptilingError(f"weights: {origin} is not a VGG19 state dict (torchvision or normalized Sequential)")
+    check_blocks(weights.convs, weights.blocks, origin)
+    return weights
+
+
+def check_blocks(convs: tuple, blocks: tuple[int, ...], origin: str) -> None:
+    """VGG19's shape: 3x3 convolutions that chain from RGB, whose width changes only at a block's first
+    convolution. Another architecture (VGG16's 2, 2, 3, 3 blocks, say) chains too but would be cut wrongly."""
+    widths_in = [w.shape[1] for w, _ in convs]
+    widths_out = [w.shape[0] for w, _ in convs]
+    firsts = {sum(blocks[:b]) for b in range(len(blocks))}
+    for i, (w, _) in enumerate(convs):
+        previous = 3 if i == 0 else widths_out[i - 1]
+        changes = widths_out[i] != widths_in[i]
+        if tuple(w.shape[2:]) != (3, 3) or widths_in[i] != previous or (changes and i not in firsts):
+            layout = ", ".join(str(n) for n in blocks)
+            got = " ".join(f"{a}->{b}" for a, b in zip(widths_in, widths_out))
+            raise DeeptilingError(f"weights: {origin} is not VGG19-shaped: expected blocks of {layout} 3x3 "
+                                  f"convolutions from RGB, each block of one width; got widths {got}")
 
 
 def _normalized_path() -> Path:
