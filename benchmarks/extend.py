@@ -22,8 +22,9 @@ import sys
 import time
 from pathlib import Path
 
+from common import table, textures
+
 REPO = Path(__file__).resolve().parents[1]
-SKIP = ("mask", "bricks")  # the inpainting mask, and the texture with a hole (a fill benchmark)
 METRICS = ("seconds", "peak_rss_mb", "loss", "tile_loss", "gram", "swd", "lbp", "copy", "seam")
 
 
@@ -79,13 +80,6 @@ def spawn(path: Path, size: int, direction: str, fields: dict, fix_both: bool = 
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def table(header: list[str], rows: list[list[str]]) -> None:
-    print("| " + " | ".join(header) + " |")
-    print("|" + "---|" * len(header))
-    for r in rows:
-        print("| " + " | ".join(r) + " |", flush=True)
-
-
 def fmt(column: str, value: float) -> str:
     if column.startswith(("seconds", "fix_seconds")):
         return f"{value:.1f}"
@@ -94,11 +88,6 @@ def fmt(column: str, value: float) -> str:
     if column.startswith(("copy", "seam", "lbp")):
         return f"{value:.3f}" if not column.startswith("seam") else f"{value:.2f}"
     return f"{value:.2e}"
-
-
-def textures(folder: str) -> list[Path]:
-    return sorted(p for p in Path(folder).iterdir()
-                  if p.suffix.lower() in (".png", ".jpg", ".jpeg") and not any(s in p.name for s in SKIP))
 
 
 def compare(args) -> None:

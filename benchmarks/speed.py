@@ -1,6 +1,7 @@
 """Speed in network evaluations, old code against new and the patch-based peer, side by side in one run.
 
-    .venv/bin/python benchmarks/speed.py --baseline /path/to/worktree-of-previous-main [--peer] [--grow 2]
+    .venv/bin/python benchmarks/speed.py --baseline /path/to/worktree-of-previous-main [--peer] [--grow 2] \
+        [--presets fast,draft]
 
 The unit is one reference evaluation: a plain `nn.Sequential` of VGG19's convolutions (reflect padding), ReLUs
 and 2x2 average pooling up to pool4, forward and backward of the pool4 output, at 256x512, bf16 autocast and
@@ -30,8 +31,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from common import table, textures
+
 REPO = Path(__file__).resolve().parents[1]
-SKIP = ("mask", "bricks")  # the inpainting mask, and the texture with a hole (a fill benchmark)
 METRICS = ("seconds", "cost", "rss_mb", "gram", "swd", "lbp", "seam", "at_seam")
 
 
@@ -109,20 +111,13 @@ def score(session, crop_pixels, out: Path) -> dict:
     import deeptiling
     from deeptiling.evaluation import evaluate
 
-    made = deeptiling.load(out).pixels[..., : crop_pixels.shape[2]]
+    made = np.array(deeptiling.load(out).pixels[..., : crop_pixels.shape[2]])
     h, w = crop_pixels.shape[:2]
     made[:, :w] = crop_pixels  # the peer may touch the kept half; the seam is scored against the original
     synthesized = np.zeros(made.shape[:2], bool)
     synthesized[:, w:] = True
     e = evaluate(session, deeptiling.from_array(made), (0, 0, w, h), synthesized=synthesized)
     return {"gram": e.gram, "swd": e.swd, "lbp": e.lbp, "seam": e.seam_mean, "at_seam": e.seams[0].at_seam}
-
-
-def table(header: list[str], rows: list[list[str]]) -> None:
-    print("| " + " | ".join(header) + " |")
-    print("|" + "---|" * len(header))
-    for r in rows:
-        print("| " + " | ".join(r) + " |", flush=True)
 
 
 def fmt(column: str, value: float) -> str:
@@ -144,7 +139,8 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--peer", action="store_true", help="also run Embark's texture-synthesis CLI")
     parser.add_argument("--grow", type=int, default=0, metavar="N", help="grow tiles on the first N textures")
-    parser.add_argument("--preset", default="fast", help="the new code's preset (the old one runs its default)")
+    parser.add_argument("--presets", default="fast", help="the new code's presets, comma-separated (the old code "
+                                                          "runs its default)")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "speed")
     args = parser.parse_args()
 
@@ -152,11 +148,14 @@ def main() -> None:
 
     import deeptiling
 
-    versions = {"old": args.baseline / "src", "new": REPO / "src"}
+    # name -> (src folder, extra flags); the first new preset also grows.
+    versions = {"old": (args.baseline / "src", [])}
+    for preset in args.presets.split(","):
+        versions[f"new-{preset}"] = (REPO / "src", ["--preset", preset])
+    growers = list(versions)[:2]
     args.out.mkdir(parents=True, exist_ok=True)
     unit_start = reference_seconds()
-    paths = sorted(p for p in Path(args.textures).iterdir()
-                   if p.suffix.lower() in (".png", ".jpg", ".jpeg") and not any(s in p.name for s in SKIP))
+    paths = textures(args.textures)
     results: dict[str, list[dict]] = {}
     grow_results: dict[str, list[dict]] = {}
     rows, grow_rows = [], []
@@ -173,9 +172,8 @@ def main() -> None:
             deeptiling.save(crop_pixels, crop)
             session = deeptiling.Session(crop_pixels, deeptiling.Options(precision="fp32"))
             runs = {}
-            for name, src in versions.items():
+            for name, (src, extra) in versions.items():
                 out = args.out / f"{path.stem}_{name}.png"
-                extra = ["--preset", args.preset] if name == "new" else []
                 runs[name] = timed(*deeptiling_cmd(src, ["extend", str(crop), "-o", str(out), "-q", *extra]))
                 runs[name] = {"seconds": runs[name][0], "rss_mb": runs[name][1], **score(session, crop_pixels, out)}
             if args.peer:
@@ -185,9 +183,9 @@ def main() -> None:
             for name, r in runs.items():
                 results.setdefault(name, []).append(r)
             if index < args.grow:
-                for name, src in versions.items():
+                for name in growers:
+                    src, extra = versions[name]
                     out = args.out / f"{path.stem}_{name}_grown.png"
-                    extra = ["--preset", args.preset] if name == "new" else []
                     seconds, rss = timed(*deeptiling_cmd(src, ["grow", str(crop), "--size", f"{2 * side}x{2 * side}",
                                                                "-o", str(out), "-q", *extra]))
                     grow_results.setdefault(name, []).append({"seconds": seconds / 3, "rss_mb": rss})
@@ -213,8 +211,9 @@ def main() -> None:
     print()
     medians = {name: {c: statistics.median(r[c] for r in rs) for c in METRICS} for name, rs in results.items()}
     table(["median", *METRICS], [[n] + [fmt(c, m[c]) for c in METRICS] for n, m in medians.items()])
-    old, new = medians["old"], medians["new"]
-    print("\nnew / old, medians: " + ", ".join(f"{c} {new[c] / old[c]:.2f}" for c in METRICS))
+    for name in list(versions)[1:]:
+        print(f"\n{name} / old, medians: " + ", ".join(f"{c} {medians[name][c] / medians['old'][c]:.2f}"
+                                                      for c in METRICS))
     if grow_results:
         print()
         for row in grow_rows:

@@ -51,3 +51,9 @@ def test_noise_init_keeps_known_pixels():
     out = noise_init(layout.canvas, layout.known, torch.Generator().manual_seed(0))
     assert torch.equal(out[:, :16], original)
     assert not torch.equal(out[:, 16:], torch.zeros(3, 16, 16))
+
+
+def test_with_nothing_known_the_seam_init_is_noise():
+    canvas, known = torch.rand(3, 16, 16), torch.zeros(16, 16, dtype=torch.bool)
+    got = seam_init(canvas, known, 0.1, torch.Generator().manual_seed(3))
+    assert torch.equal(got, noise_init(canvas, known, torch.Generator().manual_seed(3)))

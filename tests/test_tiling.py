@@ -294,3 +294,17 @@ def test_max_tiles_in_the_cli(tmp_path, capsys, tiny_weights):
     assert main(args + ["--max-tiles", "1"]) == 0
     assert "run again with --resume" in capsys.readouterr().out and not (tmp_path / "o.png").exists()
     assert main(args + ["--resume", "-q"]) == 0 and (tmp_path / "o.png").exists()
+
+
+def test_fill_learns_only_from_features_whose_receptive_field_is_known(encoder):
+    image = stripes(64, 64).astype(np.float32) / 255
+    hole = np.zeros((64, 64), bool)
+    hole[:8, :8] = True
+    garbage = image.copy()
+    garbage[hole] = 1.0  # what sits in the hole must not reach the statistics
+    clean, dirty = (Session(from_array(x), TINY, encoder=encoder, known=~hole).targets(1) for x in (image, garbage))
+    for layer in ("relu1_1", "pool1", "pool2", "pool3"):
+        assert torch.allclose(clean[layer], dirty[layer], atol=1e-6), layer
+    # pool4's receptive field (124 px) reaches the hole from every 16 px cell of this 64 px image: it falls back
+    # to the cells that are wholly known themselves.
+    assert not torch.allclose(clean["pool4"], dirty["pool4"])

@@ -47,7 +47,10 @@ def mirror_about_known(canvas: Tensor, known: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def seam_init(canvas: Tensor, known: Tensor, alpha: float, generator: torch.Generator) -> Tensor:
-    """Eq. (3): w1 * mirror(original) + w2 * random colour in the unknown pixels; known pixels unchanged."""
+    """Eq. (3): w1 * mirror(original) + w2 * random colour in the unknown pixels; known pixels unchanged.
+    With no known pixel there is nothing to mirror: white noise, the paper's other init."""
+    if not known.any():
+        return noise_init(canvas, known, generator)
     mirrored, j = mirror_about_known(canvas, known)
     w1 = seam_weight(j, alpha)
     noise = torch.rand(canvas.shape, generator=generator)

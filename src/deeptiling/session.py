@@ -20,7 +20,7 @@ from .events import Callback, ignore
 from .hardware import resolve
 from .initialization import paper_alpha
 from .layouts import Box, extend_layout
-from .statistics import gram, gram_loss, layer_position_weights
+from .statistics import gram, gram_loss, layer_position_weights, reached
 from .synthesis import LAYER_WEIGHTS, Layout, covered, downsample, synthesize
 from .texture import Texture, compose, from_array
 from .weights import load_weights
@@ -93,10 +93,8 @@ class Session:
             known = None if self.known is None else covered(self.known, size)
             with torch.no_grad():
                 features = (self._network if fp32 else self._working)(image, tuple(LAYER_WEIGHTS))
-            self._targets[key] = {
-                k: gram(v[0], None if known is None else
-                        layer_position_weights(known, self.encoder.stride(k)).to(v.device))
-                for k, v in features.items()}
+            self._targets[key] = {k: gram(v[0], None if known is None else self._learnable(known, k).to(v.device))
+                                  for k, v in features.items()}
         return self._targets[key]
 
     def features(self, image: Tensor, layers: tuple[str, ...]) -> dict[str, Tensor]:
@@ -141,6 +139,14 @@ class Session:
         if min(size) < self.encoder.min_size:
             return False
         return self.known is None or self._has_deepest_cell(covered(self.known, size))
+
+    def _learnable(self, known: Tensor, layer: str) -> Tensor:
+        """The positions of `layer` a fill learns from: those whose whole receptive field is known, so no pixel
+        of the hole leaks into the exemplar's statistics; where a layer has none (holes everywhere), the
+        positions whose own cell is known."""
+        stride = self.encoder.stride(layer)
+        clean = ~reached(~known, self.encoder.halo(layer), stride)
+        return clean.float() if clean.any() else layer_position_weights(known, stride)
 
     def _has_deepest_cell(self, known: Tensor) -> bool:
         """Whether `known` holds a whole pool4 cell, so every layer has a statistic."""
