@@ -1,7 +1,9 @@
-"""What the benchmarks share: the shared textures they run on, and their Markdown tables."""
+"""What the benchmarks share: the shared textures they run on, the unit of cost, and their Markdown tables."""
 
 from __future__ import annotations
 
+import statistics
+import time
 from pathlib import Path
 
 SKIP = ("mask", "bricks")  # the inpainting mask, and the texture with a hole (a fill benchmark)
@@ -18,3 +20,32 @@ def table(header: list[str], rows: list[list[str]]) -> None:
     print("|" + "---|" * len(header))
     for r in rows:
         print("| " + " | ".join(r) + " |", flush=True)
+
+
+def reference_seconds() -> float:
+    """Median seconds of one reference evaluation (see the module docstring)."""
+    import torch
+    from torch import nn
+
+    from deeptiling.hardware import cpu_has_bf16
+
+    layers, c = [], 3
+    for width, n in zip((64, 128, 256, 512), (2, 2, 4, 4)):
+        for _ in range(n):
+            layers += [nn.Conv2d(c, width, 3, padding=1, padding_mode="reflect"), nn.ReLU()]
+            c = width
+        layers.append(nn.AvgPool2d(2))
+    bf16 = cpu_has_bf16()
+    fmt = torch.channels_last if bf16 else torch.contiguous_format
+    net = nn.Sequential(*layers).to(memory_format=fmt)
+    x = torch.rand(1, 3, 256, 512).contiguous(memory_format=fmt).requires_grad_(True)
+
+    def once() -> float:
+        start = time.perf_counter()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            y = net(x)
+        y.float().sum().backward()
+        return time.perf_counter() - start
+
+    once()
+    return statistics.median(once() for _ in range(5))

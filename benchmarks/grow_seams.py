@@ -2,11 +2,13 @@
 
     .venv/bin/python benchmarks/grow_seams.py --baseline /path/to/worktree-of-previous-main
 
-Grows the centre 128x128 of scikit-image's `gravel` photo (a pebble texture, shipped with scikit-image) to
-384x384 with 128x128 tiles, the exemplar in the centre, with each version's default preset, and scores every
+Grows the centre 128x128 of scikit-image's `gravel` photo (a pebble texture, shipped with scikit-image) and of
+a colour texture (--texture, default the shared embark_2.jpg, red smoke) to 384x384 with 128x128 tiles, the
+exemplar in the centre, with each version's default preset, and scores every
 tile border with this checkout's `evaluate --tile 128x128` (the band seam score of docs/evaluate.md), and
 counts the pixels stuck at the end of the range (a channel at 0 or 255: the coloured fringes) near the tile
-borders and elsewhere.
+borders and elsewhere. The cost per tile is the command's seconds over 8 tiles, in units of one reference
+evaluation (benchmarks/common.py) measured in the same run.
 """
 
 from __future__ import annotations
@@ -20,12 +22,15 @@ import sys
 import time
 from pathlib import Path
 
+from common import reference_seconds
+
 REPO = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--baseline", type=Path, required=True, help="a checkout of the previous main")
+    parser.add_argument("--texture", type=Path, default=REPO.parent / "shared" / "textures" / "embark_2.jpg")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "grow_seams")
     args = parser.parse_args()
     import numpy as np
@@ -34,34 +39,37 @@ def main() -> None:
     import deeptiling
 
     args.out.mkdir(parents=True, exist_ok=True)
-    gravel = skimage.data.gravel()
-    top, left = (gravel.shape[0] - 128) // 2, (gravel.shape[1] - 128) // 2
-    exemplar = args.out / "gravel128.png"
-    deeptiling.save(gravel[top: top + 128, left: left + 128], exemplar)
-    pixels = deeptiling.load(exemplar).pixels
-    print(f"exemplar: {clipped(pixels, np.ones(pixels.shape[:2], bool)):.4f} of its pixels have a channel at 0 or 255\n")
-    print("| code | seconds | seam (mean) | seam median | seam worst | at the seam pair (median) | clipped, near borders "
-          "| clipped, elsewhere |")
-    print("|---|---|---|---|---|---|---|---|")
-    for name, src in (("old", args.baseline / "src"), ("new", REPO / "src")):
-        out = args.out / f"gravel_{name}.png"
-        env = {**os.environ, "PYTHONPATH": str(src)}
-        start = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "deeptiling.cli", "grow", str(exemplar), "--size", "384x384",
-                        "--anchor", "center", "--tile", "128x128", "-o", str(out), "-q"], env=env, check=True)
-        seconds = time.perf_counter() - start
-        scored = subprocess.run([sys.executable, "-m", "deeptiling.cli", "evaluate", str(out), "--exemplar",
-                                 str(exemplar), "--tile", "128x128", "--json"], capture_output=True, text=True,
-                                env={**os.environ, "PYTHONPATH": str(REPO / "src")}, check=True)
-        e = json.loads(scored.stdout)
-        at = statistics.median(s["at_seam"] for s in e["seams"])
-        m = e["metrics"]
-        grown = deeptiling.load(out).pixels
-        near = np.zeros(grown.shape[:2], bool)
-        for line in (128, 256):  # the tile borders, 4 px either side
-            near[:, line - 4: line + 4] = near[line - 4: line + 4] = True
-        print(f"| {name} | {seconds:.0f} | {m['seam']:.2f} | {m['seam_median']:.2f} | {m['seam_worst']:.2f} | "
-              f"{at:.2f} | {clipped(grown, near):.4f} | {clipped(grown, ~near):.4f} |", flush=True)
+    unit = reference_seconds()
+    print(f"unit: one reference evaluation = {unit:.3f} s\n")
+    print("| texture | code | cost per tile | seam (mean) | seam median | seam worst | at the seam pair (median) "
+          "| clipped, near borders | clipped, elsewhere |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for label, image in (("gravel", skimage.data.gravel()), (args.texture.stem, deeptiling.load(args.texture).pixels)):
+        top, left = (image.shape[0] - 128) // 2, (image.shape[1] - 128) // 2
+        exemplar = args.out / f"{label}128.png"
+        deeptiling.save(np.ascontiguousarray(image[top: top + 128, left: left + 128]), exemplar)
+        for name, src in (("old", args.baseline / "src"), ("new", REPO / "src")):
+            out = args.out / f"{label}_{name}.png"
+            env = {**os.environ, "PYTHONPATH": str(src)}
+            start = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "deeptiling.cli", "grow", str(exemplar), "--size", "384x384",
+                            "--anchor", "center", "--tile", "128x128", "-o", str(out), "-q"], env=env, check=True)
+            seconds = time.perf_counter() - start
+            scored = subprocess.run([sys.executable, "-m", "deeptiling.cli", "evaluate", str(out), "--exemplar",
+                                     str(exemplar), "--tile", "128x128", "--json"], capture_output=True, text=True,
+                                    env={**os.environ, "PYTHONPATH": str(REPO / "src")}, check=True)
+            e = json.loads(scored.stdout)
+            at = statistics.median(s["at_seam"] for s in e["seams"])
+            m = e["metrics"]
+            grown = deeptiling.load(out).pixels
+            near = np.zeros(grown.shape[:2], bool)
+            for line in (128, 256):  # the tile borders, 4 px either side
+                near[:, line - 4: line + 4] = near[line - 4: line + 4] = True
+            print(f"| {label} | {name} | {seconds / 8 / unit:.1f} | {m['seam']:.2f} | {m['seam_median']:.2f} | "
+                  f"{m['seam_worst']:.2f} | {at:.2f} | {clipped(grown, near):.4f} | {clipped(grown, ~near):.4f} |",
+                  flush=True)
+        pixels = deeptiling.load(exemplar).pixels
+        print(f"| {label} | exemplar | | | | | | | {clipped(pixels, np.ones(pixels.shape[:2], bool)):.4f} |")
 
 
 def clipped(pixels, where) -> float:

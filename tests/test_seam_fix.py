@@ -97,7 +97,7 @@ def test_range_penalty_by_hand(encoder):
     free[:, :, 32:] = 0.5
     assert objective.range_penalty(free).item() == 0
     free[0, 0, 32] = 1.5  # one channel of one new pixel is 0.5 too bright
-    expected = 0.25 * RANGE_PENALTY
+    expected = 0.25 / (3 * 32 * 32) * RANGE_PENALTY
     assert objective.range_penalty(free).item() == pytest.approx(expected)
 
 

@@ -21,11 +21,11 @@ from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, feature_rows, gram_loss, g
 
 LAYER_WEIGHTS = dict(zip(PAPER_LAYERS, PAPER_WEIGHTS))
 LBFGS_HISTORY = 50
-# Weight of the range penalty, per pixel channel. As a mean (weight 1 over all new pixels: 5e-6 a pixel at
-# 256x256) it left 5.7% of embark_2's new pixels stuck at 0 or 255 in green or blue: the speckle and the
-# coloured fringes along grown tiles. 5e-4 left 0.7% (Gram +20%, swd +17% on that texture); 1e-2 left 0.4% but
-# doubled the Gram loss.
-RANGE_PENALTY = 5e-4
+# Weight of the range penalty; 1 was enough to leave no pixel stuck out of range on the shared textures. As a sum
+# of 5e-4 per pixel channel (100 times stronger at 256x256) it left fewer pixels at 0 or 255 on embark_2 (0.7%
+# against 5.7%), but raised the median swd of the ten shared textures by a quarter, and the coloured lines along
+# grown tiles stayed: they come from elsewhere.
+RANGE_PENALTY = 1.0
 
 
 @dataclass(frozen=True)
@@ -141,12 +141,11 @@ class Objective:
         return torch.where(self.synth, free.clamp(0, 1), self.canvas)
 
     def range_penalty(self, free: Tensor) -> Tensor:
-        """Summed squared excess of the free pixels beyond [0, 1]. The clamp in `image` passes no gradient to a
+        """Mean squared excess of the free pixels beyond [0, 1]. The clamp in `image` passes no gradient to a
         pixel once it is out of range; this term brings such pixels back instead of leaving them stuck at an
-        extreme (they showed as saturated, coloured speckle and fringes along seams and tile borders). A sum,
-        so that a pixel's pull does not shrink as the tile grows."""
+        extreme (they showed as saturated, rainbow-coloured fringes along fill boundaries)."""
         excess = (free - free.clamp(0, 1))[:, self.synth]
-        return excess.pow(2).sum() * RANGE_PENALTY
+        return excess.pow(2).mean() * RANGE_PENALTY if excess.numel() else free.sum() * 0
 
     def _prepared(self, image: Tensor) -> Tensor:
         x = image[None]

@@ -137,6 +137,7 @@ def load(source: str | os.PathLike, max_pixels: int | None = DEFAULT_MAX_PIXELS)
     try:
         Image.MAX_IMAGE_PIXELS = max_pixels
         with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a decoder's remarks on a damaged file are not the user's output
             warnings.simplefilter("error", Image.DecompressionBombWarning)
             with Image.open(path) as image:
                 image.load()
@@ -146,8 +147,10 @@ def load(source: str | os.PathLike, max_pixels: int | None = DEFAULT_MAX_PIXELS)
                               "bomb; raise the limit with --max-pixels if you trust the file") from None
     except UnidentifiedImageError:
         raise DeeptilingError(f"{path}: not an image Pillow can read") from None
-    except OSError as e:
-        raise DeeptilingError(f"{path}: cannot read the image ({e})") from None
+    except DeeptilingError:
+        raise
+    except Exception as e:  # a damaged file fails inside the decoders in many ways; all mean the same here
+        raise DeeptilingError(f"{path}: cannot read the image ({type(e).__name__}: {e})") from None
     finally:
         Image.MAX_IMAGE_PIXELS = previous
 
