@@ -114,3 +114,9 @@ def test_examples():
     assert example("brick").pixels.shape == (256, 256, 1)
     with pytest.raises(DeeptilingError, match="example: got 'marble', expected one of brick, grass, gravel"):
         load("example:marble")
+
+
+def test_save_takes_a_2d_grey_array(tmp_path):
+    grey = np.arange(40 * 40, dtype=np.uint16).reshape(40, 40)
+    save(grey, tmp_path / "g.png")
+    assert np.array_equal(load(tmp_path / "g.png").pixels[..., 0], grey)

@@ -209,9 +209,9 @@ def check_output(path: str | os.PathLike, width: int, height: int, channels: int
 
 
 def save(pixels: np.ndarray, path: str | os.PathLike) -> None:
-    """Write `pixels` (H, W, C) to `path` atomically: a temporary file beside it, then a rename."""
+    """Write `pixels` (H, W, C) or (H, W) to `path` atomically: a temporary file beside it, then a rename."""
     path = Path(path)
-    image = to_pil(pixels)
+    image = to_pil(from_array(pixels).pixels)
     fmt = Image.registered_extensions().get(path.suffix.lower())
     if fmt is None:
         raise DeeptilingError(f"output: {path.name!r} has no image extension Pillow can write (e.g. .png, .tif)")
