@@ -21,7 +21,7 @@ from deeptiling.metrics import grid_seams
 from deeptiling.statistics import gram
 from deeptiling.events import ignore
 from deeptiling.tiling import (Canvas, State, box_distance, differences, fill_order, grid, grow_order, tile_seed,
-                               window_of, with_apron, write_output)
+                               window_of, write_output)
 
 
 def test_grid_covers_the_canvas_aligned_to_the_origin():
@@ -308,23 +308,3 @@ def test_fill_learns_only_from_features_whose_receptive_field_is_known(encoder):
     # pool4's receptive field (124 px) reaches the hole from every 16 px cell of this 64 px image: it falls back
     # to the cells that are wholly known themselves.
     assert not torch.allclose(clean["pool4"], dirty["pool4"])
-
-
-def test_a_tile_is_synthesized_with_an_apron_into_the_unknown_and_only_the_tile_is_kept(encoder, monkeypatch):
-    synthesized = []
-    synthesize = Session.synthesize
-
-    def spy(self, layout, extent, callback=ignore, seed=None):
-        synthesized.append(layout.synth.clone())
-        return synthesize(self, layout, extent, callback, seed)
-
-    monkeypatch.setattr(Session, "synthesize", spy)
-    r = Session(stripes(32, 32), TINY, encoder=encoder).grow(GrowSpec((64, 64)), max_tiles=1)
-    # The first tile, right of the exemplar: synthesized with the unknown pixels within 16 px of it (below it,
-    # and below the exemplar's corner), never the exemplar's.
-    expected = torch.zeros(64, 64, dtype=torch.bool)
-    expected[:48, 32:] = True
-    expected[32:48, 16:32] = True
-    assert r.tiles[0] == (32, 0, 32, 32) and torch.equal(synthesized[0], expected)
-    assert not r.complete and (r.pixels[32:] == 0).all()  # the apron is not written to the canvas
-    assert with_apron(np.eye(4, dtype=bool), np.zeros((4, 4), bool), 1).sum() == 14

@@ -64,18 +64,6 @@ def check_job(size: tuple[int, int], tile: tuple[int, int], bytes_per_pixel: int
                               f"has {free / 1e9:.1f} GB free; grow a smaller texture or write to a larger disk")
 
 
-# Pixels synthesized around each tile, into the pixels not known yet, and thrown away. Without them a tile's
-# border facing the tiles still to come was optimized against the init's noise beyond it: a row of outliers,
-# often stuck at 0 or 1, which the next tile's seam correction then drew out into a coloured line.
-APRON = 16
-
-
-def with_apron(todo: np.ndarray, known: np.ndarray, apron: int = APRON) -> np.ndarray:
-    """The pixels to synthesize for the `todo` pixels of a window: they and every unknown pixel within `apron`
-    (Chebyshev distance) of them."""
-    return ndimage.maximum_filter(todo, size=2 * apron + 1) & ~known
-
-
 def tile_seed(seed: int, index: int) -> int:
     """The seed of tile `index`'s noise, derived from the job's `seed` (numpy's SeedSequence): tiles whose
     windows are alike do not start from the same noise, and a tile's start does not depend on the others."""
@@ -272,12 +260,11 @@ def run_tiles(session, canvas: Canvas, tiles: list[Box], state: State, directory
         pixels, known = canvas.read(window)
         x0, y0 = window[0], window[1]
         x, y, w, h = tile
-        todo = np.zeros_like(known)
-        todo[y - y0: y - y0 + h, x - x0: x - x0 + w] = True
-        todo &= ~known
+        synth = np.zeros_like(known)
+        synth[y - y0: y - y0 + h, x - x0: x - x0 + w] = True
+        synth &= ~known
         loss = float("nan")
-        if todo.any():
-            synth = with_apron(todo, known)
+        if synth.any():
             layout = Layout(Texture(pixels, like.value_range).rgb(), torch.from_numpy(known),
                             torch.from_numpy(synth))
             rgb = session.synthesize(layout, extent, seed=tile_seed(session.options.seed, index))
