@@ -128,23 +128,27 @@ def test_a_bug_is_one_line_naming_the_trace_file_and_debug_shows_it(folder, caps
         main(["--debug", *argv])
 
 
-def test_a_damaged_canvas_is_refused_on_resume(folder, capsys, monkeypatch):
+def stopped_grow(folder, monkeypatch, output: str) -> list:
+    """A grow of two tiles stopped after the first, its state kept; returns its arguments (without -o)."""
     monkeypatch.chdir(folder)
-    argv = ["grow", "wall.png", "--size", "144x48", "-o", "g.png", "--weights", "tiny.pth", *FAST]
-    assert main(argv + ["--max-tiles", "1"]) == 0
+    argv = ["grow", "wall.png", "--size", "144x48", "--weights", "tiny.pth", *FAST]
+    assert main(argv + ["-o", output, "--max-tiles", "1"]) == 0
+    return argv
+
+
+def test_a_damaged_canvas_is_refused_on_resume(folder, capsys, monkeypatch):
+    argv = stopped_grow(folder, monkeypatch, "g.png") + ["-o", "g.png", "--resume"]
     canvas = folder / "g.png.deeptiling" / "canvas.npy"
     canvas.write_bytes(canvas.read_bytes()[:200])
-    assert main(argv + ["--resume"]) == 1
+    assert main(argv) == 1
     assert "is missing or damaged" in capsys.readouterr().err
     canvas.unlink()
-    assert main(argv + ["--resume"]) == 1
+    assert main(argv) == 1
     assert "is missing or damaged" in capsys.readouterr().err
 
 
 def test_the_same_job_under_another_output_name_is_refused(folder, capsys, monkeypatch):
-    monkeypatch.chdir(folder)
-    argv = ["grow", "wall.png", "--size", "144x48", "--weights", "tiny.pth", *FAST]
-    assert main(argv + ["-o", "first.png", "--max-tiles", "1"]) == 0
+    argv = stopped_grow(folder, monkeypatch, "first.png")
     assert main(argv + ["-o", "second.png"]) == 1
     err = capsys.readouterr().err
     assert "this same job is unfinished in first.png.deeptiling" in err
@@ -152,12 +156,10 @@ def test_the_same_job_under_another_output_name_is_refused(folder, capsys, monke
 
 
 def test_a_state_of_another_version_is_refused(folder, capsys, monkeypatch):
-    monkeypatch.chdir(folder)
-    argv = ["grow", "wall.png", "--size", "144x48", "-o", "g.png", "--weights", "tiny.pth", *FAST]
-    assert main(argv + ["--max-tiles", "1"]) == 0
+    argv = stopped_grow(folder, monkeypatch, "g.png")
     state = folder / "g.png.deeptiling" / "state.json"
     state.write_text(state.read_text().replace('"version": 1', '"version": 99'))
-    assert main(argv + ["--resume"]) == 1
+    assert main(argv + ["-o", "g.png", "--resume"]) == 1
     assert "written by another version of deeptiling (state version 99" in capsys.readouterr().err
 
 

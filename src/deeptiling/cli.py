@@ -226,9 +226,8 @@ def format_table(evaluation) -> str:
 
 
 def _run_extend(args: argparse.Namespace) -> int:
-    from .session import Session
-
     from .layouts import extended_size
+    from .session import Session
 
     spec = build_options(ExtendSpec, args)
     options = build_options(Options, args)
@@ -259,6 +258,11 @@ def _run_extend(args: argparse.Namespace) -> int:
 def _check_outputs(args: argparse.Namespace, out: Path, width: int, height: int, channels: int, dtype) -> None:
     """Every file the command will write, checked before any work starts."""
     texture.check_output(out, width, height, channels, dtype)
+    _check_report(args)
+
+
+def _check_report(args: argparse.Namespace) -> None:
+    """The --report picture's path, checked before any work starts."""
     if args.report:
         if Path(args.report).suffix.lower() != ".png":
             raise InvalidParameter(f"report: got {args.report!r}, expected a .png path")
@@ -272,8 +276,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
 
     if args.tile is not None:
         check_pair("tile", args.tile, "WIDTHxHEIGHT, positive integers")
-    if args.report:
-        texture.check_output(args.report, 1, 1, 3, np.uint8)
+    _check_report(args)
     result = texture.load(args.input, args.max_pixels)
     session = Session(texture.load(args.exemplar, args.max_pixels), build_options(Options, args))
     if args.tile is None:

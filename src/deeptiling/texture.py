@@ -204,7 +204,7 @@ def check_output(path: str | os.PathLike, width: int, height: int, channels: int
     if width * height > PNG_MAX_PIXELS:
         raise DeeptilingError(f"output: {width}x{height} is over {PNG_MAX_PIXELS} pixels, too large for "
                               f"{suffix or 'this format'}; write a .tif instead (streamed tile by tile)")
-    if np.dtype(dtype) == np.float32 and (channels != 1 or Image.registered_extensions()[suffix] != "TIFF"):
+    if np.dtype(dtype) == np.float32:  # only TIFF holds float pixels, and TIFF returned above
         raise DeeptilingError(f"output: {suffix} cannot hold float pixels; write a .tif to keep them")
 
 
