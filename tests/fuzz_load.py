@@ -16,17 +16,26 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-FORMATS = ("PNG", "JPEG", "TIFF", "GIF")
+FORMATS = ("PNG", "JPEG", "TIFF", "GIF", "PNG16", "EXR")
 
 
 def seeds_files() -> dict[str, bytes]:
-    """One small valid file per format: an RGB gradient with noise (GIF as a palette image)."""
+    """One small valid file per format: an RGB gradient with noise (GIF as a palette image; PNG16 as 16-bit
+    RGBA, EXR as half RGB, both written by deeptiling)."""
+    from deeptiling import save
+
     rng = np.random.default_rng(0)
     y, x = np.mgrid[0:40, 0:40]
     rgb = np.stack([x * 6, y * 6, (x + y) * 3], axis=-1) + rng.integers(0, 20, (40, 40, 3))
     image = Image.fromarray(np.clip(rgb, 0, 255).astype(np.uint8))
     files = {}
-    for fmt in FORMATS:
+    rgb = np.clip(rgb, 0, 255)
+    with tempfile.TemporaryDirectory() as folder:
+        for fmt, suffix, pixels in (("PNG16", ".png", np.dstack([rgb, rgb[..., :1]]).astype(np.uint16) * 257),
+                                    ("EXR", ".exr", (rgb / 255).astype(np.float16))):
+            save(pixels, Path(folder) / f"seed{suffix}")
+            files[fmt] = (Path(folder) / f"seed{suffix}").read_bytes()
+    for fmt in FORMATS[:4]:
         buffer = io.BytesIO()
         (image.convert("P") if fmt == "GIF" else image).save(buffer, format=fmt)
         files[fmt] = buffer.getvalue()

@@ -14,7 +14,7 @@ from conftest import save_tiny_weights, stripes
 from deeptiling import DeeptilingError, from_array
 from deeptiling.cli import main
 from deeptiling.encoder import random_weights
-from deeptiling.texture import _from_pil
+from deeptiling.formats import _from_pil
 
 FAST = ["--scales", "1", "--iterations", "2", "--precision", "fp32", "--device", "cpu", "-q"]
 
@@ -45,6 +45,11 @@ def folder(tmp_path):
     state.update({f"features.{2 * i}.bias": b for i, (_, b) in enumerate(vgg16.convs)})
     torch.save(state, tmp_path / "vgg16.pth")
     torch.save({**state, "features.1.running_mean": torch.zeros(4)}, tmp_path / "bn.pth")
+    torch.save({"weights": vgg16}, tmp_path / "pickled.pth")  # torch.load refuses it in many lines
+    import OpenEXR
+
+    with OpenEXR.File({}, {"Z": np.zeros((48, 48), np.float32), "V": np.zeros((48, 48), np.float32)}) as exr:
+        exr.write(str(tmp_path / "depth.exr"))
     return tmp_path
 
 
@@ -70,11 +75,12 @@ CASES = [
     (["extend", "wall.png", "-o", "out.xyz"], 1, "'out.xyz' has no image extension that can be written"),
     (["extend", "wall.png", "-o", "nowhere/out.png"], 1, "directory nowhere does not exist"),
     (["extend", "wall.png", "-o", "a_file/out.png"], 1, "directory a_file does not exist"),
-    (["extend", "height.tif", "-o", "out.png"], 1, ".png cannot hold float pixels; write a .tif"),
     (["extend", "wall.png", "-o", "o.png", "--report", "nowhere/r.png"], 1, "directory nowhere does not exist"),
     (["extend", "wall.png", "-o", "o.png", "--report", "r.txt"], 2, "report: got 'r.txt', expected a .png path"),
     (["extend", "wall.png", "--weights", "vgg16.pth"], 1, "is not VGG19-shaped"),
     (["extend", "wall.png", "--weights", "bn.pth"], 1, "is a batch-normalized VGG"),
+    (["extend", "wall.png", "--weights", "pickled.pth"], 1, "as a PyTorch state dict (Weights only load failed."),
+    (["extend", "depth.exr"], 1, "the EXR holds channels V, Z; expected R, G, B (and A)"),
     (["extend", "wall.png", "--weights", "nothing.pth"], 1, "weights: got 'nothing.pth', expected one of"),
     (["grow", "wall.png", "--size", "9000x9000", "-o", "big_out.png"], 1, "too large for .png; write a .tif"),
     (["grow", "wall.png", "--size", "2000000x2000000", "-o", "huge.tif"], 1, "more than 1000000"),
@@ -178,7 +184,7 @@ def test_premultiplied_alpha_keeps_its_alpha(mode, channels):
     rgba = np.dstack([stripes(40, 40), np.full((40, 40), 200, np.uint8)])
     image = Image.fromarray(rgba, "RGBA").convert("LA" if mode == "La" else "RGBA").convert(mode)
     assert image.mode == mode
-    pixels = _from_pil(image).pixels
+    pixels = _from_pil(image)
     assert pixels.shape == (40, 40, channels) and (pixels[..., -1] == 200).all()
 
 

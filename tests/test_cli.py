@@ -96,7 +96,7 @@ def test_missing_input_is_an_argument_error(capsys):
 @pytest.mark.parametrize("make, message", [
     (lambda p: None, "no such file"),
     (lambda p: p.mkdir(), "is a directory"),
-    (lambda p: p.write_text("not an image"), "not an image Pillow can read"),
+    (lambda p: p.write_text("not an image"), "not an image deeptiling can read"),
     (lambda p: (Image.fromarray(stripes(64, 64)).save(p, format="PNG"), p.write_bytes(p.read_bytes()[:200])),
      "truncated"),
     (lambda p: Image.fromarray(stripes(20, 30)).save(p, format="PNG"),

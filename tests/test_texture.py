@@ -1,4 +1,5 @@
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -51,8 +52,8 @@ def test_sixteen_bit_round_trips(tmp_path):
 @pytest.mark.parametrize("make, message", [
     (lambda p: None, "no such file"),
     (lambda p: p.mkdir(), "is a directory"),
-    (lambda p: p.write_bytes(b"hello, not an image"), "not an image Pillow can read"),
-    (lambda p: p.write_bytes(b""), "not an image Pillow can read"),
+    (lambda p: p.write_bytes(b"hello, not an image"), "not an image deeptiling can read"),
+    (lambda p: p.write_bytes(b""), "not an image deeptiling can read"),
 ])
 def test_unreadable_inputs(tmp_path, make, message):
     path = tmp_path / "x.png"
@@ -82,7 +83,7 @@ def test_save_is_atomic_and_leaves_no_temporary_file(tmp_path, monkeypatch):
     assert np.array_equal(load(out).pixels, stripes(32, 32))
 
     def broken(self, fp, format=None, **kw):
-        fp.write(b"half")
+        Path(fp).write_bytes(b"half")
         raise KeyboardInterrupt
 
     monkeypatch.setattr(Image.Image, "save", broken)

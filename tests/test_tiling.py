@@ -179,7 +179,7 @@ def test_write_output_formats_and_the_png_line(tmp_path, monkeypatch):
     write_output(canvas, tmp_path / "o.png")
     assert np.array_equal(load(tmp_path / "o.tif").pixels, pixels)
     assert np.array_equal(load(tmp_path / "o.png").pixels, pixels)
-    monkeypatch.setattr("deeptiling.texture.PNG_MAX_PIXELS", 1000)
+    monkeypatch.setattr("deeptiling.formats.PNG_MAX_PIXELS", 1000)
     with pytest.raises(DeeptilingError, match="too large for .png; write a .tif instead"):
         write_output(canvas, tmp_path / "big.png")
 

@@ -4,7 +4,8 @@ from .config import PRESETS, ExtendSpec, FillSpec, GrowSpec, Options, Schedule
 from .errors import DeeptilingError
 from .events import StageStarted, Step, TileFinished, TileStarted
 from .session import Extension, Session, Tiled, extend
-from .texture import Texture, example, from_array, load, save
+from .formats import save
+from .texture import Texture, example, from_array, load
 
 __all__ = ["PRESETS", "DeeptilingError", "ExtendSpec", "Extension", "FillSpec", "GrowSpec", "Options", "Schedule",
            "Session", "StageStarted", "Step", "Texture", "TileFinished", "TileStarted", "Tiled", "example", "extend",

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from . import texture
+from . import formats, texture
 from .config import ExtendSpec, FillSpec, GrowSpec, Options
 from .errors import DeeptilingError, InvalidParameter
 from .events import Event, StageStarted, Step, TileFinished, TileStarted
@@ -177,8 +177,8 @@ def _common(parser: argparse.ArgumentParser) -> None:
 
 
 def _max_pixels(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--max-pixels", type=_positive_int_named("max-pixels"), default=texture.DEFAULT_MAX_PIXELS,
-                        help=f"refuse larger images (decompression-bomb guard; default {texture.DEFAULT_MAX_PIXELS})")
+    parser.add_argument("--max-pixels", type=_positive_int_named("max-pixels"), default=formats.DEFAULT_MAX_PIXELS,
+                        help=f"refuse larger images (decompression-bomb guard; default {formats.DEFAULT_MAX_PIXELS})")
 
 
 def _report_flags(parser: argparse.ArgumentParser) -> None:
@@ -207,7 +207,7 @@ def _publish(args: argparse.Namespace, session, result: texture.Texture, evaluat
     from .report import render
 
     if args.report:
-        texture.save(np.asarray(render(result.rgb(), session.exemplar, evaluation).image), args.report)
+        formats.save(np.asarray(render(result.rgb(), session.exemplar, evaluation).image), args.report)
     if args.json:
         print(evaluation.to_json())
     elif not getattr(args, "quiet", False) or args.command == "evaluate":
@@ -239,7 +239,7 @@ def _run_extend(args: argparse.Namespace) -> int:
     session = Session(image, options)
     with Progress(args.quiet) as progress:
         result = session.extend(spec, progress)
-    texture.save(result.pixels, out)
+    formats.save(result.pixels, out)
     if not args.quiet:
         h, w = result.pixels.shape[:2]
         print(f"wrote {out} ({w}x{h}); loss {result.loss:.3e} (merged), {result.tile_loss:.3e} (tile); "
@@ -256,9 +256,12 @@ def _run_extend(args: argparse.Namespace) -> int:
 
 
 def _check_outputs(args: argparse.Namespace, out: Path, width: int, height: int, channels: int, dtype) -> None:
-    """Every file the command will write, checked before any work starts."""
-    texture.check_output(out, width, height, channels, dtype)
+    """Every file the command will write, checked before any work starts; what the output's format would lose
+    is said in one line (a warning: the user chose the format)."""
+    lost = formats.check_output(out, width, height, channels, dtype)
     _check_report(args)
+    if lost:
+        print(f"deeptiling: warning: {lost}", file=sys.stderr)
 
 
 def _check_report(args: argparse.Namespace) -> None:
@@ -266,7 +269,7 @@ def _check_report(args: argparse.Namespace) -> None:
     if args.report:
         if Path(args.report).suffix.lower() != ".png":
             raise InvalidParameter(f"report: got {args.report!r}, expected a .png path")
-        texture.check_output(args.report, 1, 1, 3, np.uint8)
+        formats.check_output(args.report, 1, 1, 3, np.uint8)
 
 
 def _run_evaluate(args: argparse.Namespace) -> int:
@@ -443,10 +446,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.run(args)
     except InvalidParameter as e:
-        print(f"deeptiling {args.command}: error: {e}", file=sys.stderr)
+        print(f"deeptiling {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_USAGE
     except DeeptilingError as e:
-        print(f"deeptiling {args.command}: error: {e}", file=sys.stderr)
+        print(f"deeptiling {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return EXIT_FAILURE
     except KeyboardInterrupt:
         state = getattr(args, "state", None)
@@ -464,9 +467,14 @@ def main(argv: list[str] | None = None) -> int:
 
         with tempfile.NamedTemporaryFile("w", prefix="deeptiling-crash-", suffix=".txt", delete=False) as f:
             traceback.print_exc(file=f)
-        print(f"deeptiling {args.command}: internal error ({type(e).__name__}: {e}); this is a bug, the full trace "
-              f"is in {f.name} (--debug shows it)", file=sys.stderr)
+        print(f"deeptiling {args.command}: internal error ({type(e).__name__}: {_one_line(e)}); this is a bug, "
+              f"the full trace is in {f.name} (--debug shows it)", file=sys.stderr)
         return EXIT_FAILURE
+
+
+def _one_line(error: Exception) -> str:
+    """An error's message on one line: a message quoted from a library may hold line breaks."""
+    return " ".join(str(error).split())
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from .errors import DeeptilingError
 from .events import Callback, TileFinished, TileStarted
 from .layouts import Box
 from .synthesis import Layout
+from .formats import TIFF_SUFFIXES, TIFF_TILE, check_output, save, save_tiff
 from .texture import Texture
 
 # Context around each tile. pool4's receptive field is 124 px; 128 covers it and keeps windows aligned to
@@ -280,36 +281,12 @@ def run_tiles(session, canvas: Canvas, tiles: list[Box], state: State, directory
     return stop == len(tiles)
 
 
-TIFF_TILE = 256
-
-
 def write_output(canvas: Canvas, path: Path) -> None:
-    """Write the canvas atomically: a tiled TIFF streamed band by band, or any Pillow format from memory."""
-    from .texture import TIFF_SUFFIXES, check_output, save
-
+    """Write the canvas atomically: a TIFF streamed band by band, any other format from memory."""
     height, width, channels = canvas.shape
-    if path.suffix.lower() not in TIFF_SUFFIXES:
-        check_output(path, width, height, channels, np.load(canvas.pixels_path, mmap_mode="r").dtype)
-        save(np.concatenate(list(canvas.rows(TIFF_TILE))), path)
+    dtype = np.load(canvas.pixels_path, mmap_mode="r").dtype
+    if path.suffix.lower() in TIFF_SUFFIXES:
+        save_tiff(canvas.rows(TIFF_TILE), canvas.shape, dtype, path)
         return
-    import tifffile
-
-    def tiles():
-        for band in canvas.rows(TIFF_TILE):
-            padded = np.zeros((TIFF_TILE, -(-width // TIFF_TILE) * TIFF_TILE, channels), band.dtype)
-            padded[: band.shape[0], :width] = band
-            for x in range(0, width, TIFF_TILE):
-                yield padded[:, x: x + TIFF_TILE]
-
-    if not path.parent.is_dir():
-        raise DeeptilingError(f"output: directory {path.parent} does not exist")
-    tmp = path.parent / f".{path.name}.part"
-    try:
-        tifffile.imwrite(tmp, tiles(), shape=(height, width, channels), dtype=np.load(
-            canvas.pixels_path, mmap_mode="r").dtype, tile=(TIFF_TILE, TIFF_TILE),
-            photometric="minisblack" if channels <= 2 else "rgb", compression="zlib",
-            extrasamples=("unassalpha",) if channels in (2, 4) else None)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    check_output(path, width, height, channels, dtype)
+    save(np.concatenate(list(canvas.rows(TIFF_TILE))), path)

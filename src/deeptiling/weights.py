@@ -114,7 +114,8 @@ def _read(path: Path) -> dict:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:
-        raise DeeptilingError(f"weights: cannot read {path} as a PyTorch state dict ({e})") from None
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise DeeptilingError(f"weights: cannot read {path} as a PyTorch state dict ({first})") from None
 
 
 def _conv_pairs(state: dict, prefix: str, origin: str, skip_first: bool) -> tuple:
