@@ -11,7 +11,7 @@ import torch
 from PIL import Image
 
 from conftest import save_tiny_weights, stripes
-from deeptiling import DeeptilingError, from_array
+from deeptiling import DeeptilingError, from_array, load
 from deeptiling.cli import main
 from deeptiling.encoder import random_weights
 from deeptiling.formats import _from_pil
@@ -159,6 +159,18 @@ def test_the_same_job_under_another_output_name_is_refused(folder, capsys, monke
     err = capsys.readouterr().err
     assert "this same job is unfinished in first.png.deeptiling" in err
     assert not (folder / "second.png.deeptiling").exists()
+
+
+def test_an_explicit_state_directory_resumes_under_another_output(folder, capsys, monkeypatch):
+    monkeypatch.chdir(folder)
+    argv = ["grow", "wall.png", "--size", "144x48", "--weights", "tiny.pth", *FAST, "--state", "job"]
+    assert main(argv + ["-o", "first.png", "--max-tiles", "1"]) == 0
+    assert (folder / "job" / "state.json").exists() and not (folder / "first.png.deeptiling").exists()
+    assert main(argv + ["-o", "second.png"]) == 1  # without --resume the state is never overwritten
+    assert "pass --resume to continue it" in capsys.readouterr().err
+    assert main(argv + ["-o", "second.png", "--resume"]) == 0
+    assert load(folder / "second.png").pixels.shape == (48, 144, 3)
+    assert not (folder / "job").exists() and not (folder / "first.png").exists()
 
 
 def test_a_state_of_another_version_is_refused(folder, capsys, monkeypatch):

@@ -7,7 +7,8 @@ from scipy import ndimage
 
 from conftest import TINY, stripes
 from deeptiling import DeeptilingError, Session, from_array
-from deeptiling.metrics import (Seam, band_offsets, boundary_band, box_seams, chi_square, copy_fraction,
+from deeptiling.metrics import (Seam, band_offsets, boundary_band, box_seams, chi_square, copy_between_tiles,
+                               copy_fraction,
                                 find_exemplar, lbp_distance, seam_band, seam_baseline, seam_score,
                                 sliced_wasserstein, unit_directions)
 from deeptiling.evaluation import evaluate, swd
@@ -101,6 +102,18 @@ def test_a_seamless_texture_split_in_two_scores_about_one(seed):
     below = np.zeros((512, 128), bool)
     below[256:] = True
     assert 0.8 < seam_score(rgb, Seam("horizontal", 256, 0, 128), top, below) < 1.3
+
+
+def test_copies_between_tiles_are_detected_and_fresh_tiles_are_not():
+    a, b = stripes(48, 48, seed=1), stripes(48, 48, seed=2)
+    tiles = [(0, 0, 48, 48), (48, 0, 48, 48), (96, 0, 48, 48)]
+    synthesized = np.ones((48, 144), bool)
+    repeated = from_array(np.concatenate([a, b, a], axis=1)).rgb()  # tiles 0 and 2 are equal, tile 1 is not
+    assert copy_between_tiles(repeated, tiles, synthesized) == pytest.approx(2 / 3, abs=0.05)
+    fresh = from_array(np.concatenate([a, b, stripes(48, 48, seed=3)], axis=1)).rgb()
+    assert copy_between_tiles(fresh, tiles, synthesized) == 0.0
+    # A patch is compared with other tiles only: one tile alone never copies itself.
+    assert copy_between_tiles(repeated[:, :, :48], tiles[:1], synthesized[:, :48]) == 0.0
 
 
 def test_a_verbatim_copy_is_detected_and_noise_is_not():

@@ -5,9 +5,10 @@ import pytest
 import torch
 
 from conftest import TINY, stripes
-from deeptiling import DeeptilingError, ExtendSpec, Session, StageStarted, Step
+from deeptiling import DeeptilingError, ExtendSpec, GrowSpec, Session, StageStarted, Step
 from deeptiling.config import Options
 from deeptiling.config import Schedule
+from deeptiling.session import MEMORY_PER_VALUE
 from deeptiling.synthesis import Objective, _optimize
 
 
@@ -133,3 +134,39 @@ def test_pixels_outside_the_valid_region_are_not_left_black(texture, encoder, mo
     session(texture, encoder).extend(ExtendSpec("right", (1, 0.5)))  # the lower right quarter is invalid
     invalid = ~seen[0].valid
     assert invalid.any() and (seen[0].canvas[:, invalid] > 0).float().mean() > 0.99
+
+
+def test_activations_are_counted_per_layer(encoder):
+    # The tiny encoder's block 1 (4 channels): conv1_1, relu1_1, conv1_2, relu1_2 at 32x40, pool1 at 16x20.
+    assert encoder.activations(32, 40, "pool1") == 4 * 4 * 32 * 40 + 4 * 16 * 20
+    assert encoder.activations(32, 40, "relu1_1") == 2 * 4 * 32 * 40
+
+
+def test_a_canvas_that_cannot_fit_in_memory_is_refused_before_work(texture, encoder, monkeypatch):
+    s = session(texture, encoder)
+    need = MEMORY_PER_VALUE * encoder.activations(48, 96, "pool4")
+    monkeypatch.setattr("deeptiling.session.available_memory", lambda device: need - 1)
+    started = []
+    monkeypatch.setattr("deeptiling.session.synthesize", lambda layout, *a: started.append(1) or layout.canvas)
+    with pytest.raises(DeeptilingError, match=r"memory: synthesizing a 96x48 canvas needs about .* GB on cpu, "
+                                              r"and .* GB is available; use grow"):
+        s.extend(ExtendSpec("right"))
+    with pytest.raises(DeeptilingError, match="pass a smaller --tile"):
+        s.grow(GrowSpec((400, 400), tile=(48, 48)))  # windows of 48 + 2 * 128 px, cut to the canvas
+    assert not started
+    monkeypatch.setattr("deeptiling.session.available_memory", lambda device: need)
+    s.extend(ExtendSpec("right"))
+    assert started
+
+
+def test_out_of_memory_during_synthesis_is_one_message_with_the_fix(texture, encoder, monkeypatch):
+    def exhausted(*args, **kwargs):
+        raise torch.OutOfMemoryError("CUDA out of memory. Tried to allocate 2.00 GiB")
+
+    monkeypatch.setattr("deeptiling.session.synthesize", exhausted)
+    with pytest.raises(DeeptilingError, match="memory: out of memory synthesizing a 96x48 canvas on cpu fp32; "
+                                              "use grow for large outputs"):
+        session(texture, encoder).extend(ExtendSpec("right"))
+    monkeypatch.setattr("deeptiling.session.synthesize", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("bad")))
+    with pytest.raises(RuntimeError, match="bad"):  # another error is not called a memory error
+        session(texture, encoder).extend(ExtendSpec("right"))

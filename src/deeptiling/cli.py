@@ -216,7 +216,10 @@ def _publish(args: argparse.Namespace, session, result: texture.Texture, evaluat
 
 def format_table(evaluation) -> str:
     rows = [("gram", f"{evaluation.gram:.3e}"), ("swd", f"{evaluation.swd:.3e}"), ("lbp", f"{evaluation.lbp:.4f}"),
-            ("copy", f"{evaluation.copy:.3f}"), ("seam", f"{evaluation.seam_mean:.3f}"),
+            ("copy", f"{evaluation.copy:.3f}")]
+    if evaluation.copy_tiles is not None:
+        rows += [("copy between tiles", f"{evaluation.copy_tiles:.3f}")]
+    rows += [("seam", f"{evaluation.seam_mean:.3f}"),
             ("seam median", f"{evaluation.seam_median:.3f}"), ("seam worst", f"{evaluation.seam_worst:.3f}")]
     rows += [(f"seam {s.name}", f"{s.score:.3f}") for s in evaluation.seams]
     if evaluation.seconds is not None:
@@ -293,19 +296,24 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         tiles = [t for t in grid((result.width, result.height), args.tile, box[:2]) if t != box]
         synthesized = np.ones((result.height, result.width), bool)
         synthesized[box[1]: box[1] + box[3], box[0]: box[0] + box[2]] = False
-        evaluation = evaluate(session, result, box, synthesized, grid_seams(tiles, box, synthesized))
+        evaluation = evaluate(session, result, box, synthesized, grid_seams(tiles, box, synthesized), tiles=tiles)
     _publish(args, session, result, evaluation)
     return EXIT_OK
 
 
-def _state_directory(out: Path) -> Path:
-    """Where a grow or fill keeps its canvas and progress: beside the output, removed once it is written."""
-    return out.parent / f"{out.name}.deeptiling"
+def _state_directory(args: argparse.Namespace, out: Path) -> Path:
+    """Where a grow or fill keeps its canvas and progress: --state, or beside the output; removed once the
+    output is written. Kept in `args.state` for the Ctrl-C message."""
+    args.state = Path(args.state) if args.state else out.parent / f"{out.name}.deeptiling"
+    return args.state
 
 
 def _tiled_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", action="store_true",
-                        help="continue the unfinished run whose state is beside the output (OUTPUT.deeptiling/)")
+                        help="continue the unfinished run in the state directory (--state)")
+    parser.add_argument("--state", metavar="DIR",
+                        help="where the canvas and progress are kept until the output is written "
+                             "(default: OUTPUT.deeptiling/ beside the output)")
     parser.add_argument("--max-tiles", type=_positive_int_named("max-tiles"), metavar="N",
                         help="stop after N tiles, keeping the state; --resume goes on")
 
@@ -343,7 +351,8 @@ def _evaluate_tiled(args, session, out: Path, result, missing: np.ndarray | None
         x, y, w, h = result.exemplar
         synthesized[y: y + h, x: x + w] = False
         seams = grid_seams(result.tiles, result.exemplar, synthesized)
-        evaluation = evaluate(session, made, result.exemplar, synthesized=synthesized, seams=seams)
+        evaluation = evaluate(session, made, result.exemplar, synthesized=synthesized, seams=seams,
+                              tiles=list(result.tiles))
     evaluation = dataclasses.replace(evaluation, seconds=result.seconds, peak_memory_mb=_peak_memory_mb())
     _publish(args, session, made, evaluation)
 
@@ -357,7 +366,7 @@ def _run_grow(args: argparse.Namespace) -> int:
     image = texture.load(args.input, args.max_pixels)
     _check_outputs(args, out, *spec.size, image.pixels.shape[2], image.pixels.dtype)
     session = Session(image, options)
-    directory = args.state = _state_directory(out)
+    directory = _state_directory(args, out)
     with Progress(args.quiet) as progress:
         result = session.grow(spec, directory, args.resume, progress, args.max_tiles)
     return _finish_tiled(args, session, result, out, directory)
@@ -376,7 +385,7 @@ def _run_fill(args: argparse.Namespace) -> int:
         session = Session(texture.load(args.exemplar, args.max_pixels), options)
     else:
         session = Session(image, options, known=~missing)
-    directory = args.state = _state_directory(out)
+    directory = _state_directory(args, out)
     with Progress(args.quiet) as progress:
         result = session.fill(image, missing, spec, directory, args.resume, progress, args.max_tiles)
     return _finish_tiled(args, session, result, out, directory, missing)

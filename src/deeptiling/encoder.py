@@ -83,6 +83,15 @@ class Encoder(nn.Module):
         upto = self.names[: self.names.index(layer) + 1]
         return sum(self.stride(n) for n in upto if n.startswith("conv"))
 
+    def activations(self, height: int, width: int, upto: str) -> int:
+        """How many values the layers up to `upto` output for one (height, width) image."""
+        total = 0
+        for name in self.names[: self.names.index(upto) + 1]:
+            stride = self.stride(name)
+            channels = self.convs[name].out_channels if name.startswith("conv") else self.channels(name)
+            total += channels * (height // stride) * (width // stride)
+        return total
+
     def forward(self, image: Tensor, layers: tuple[str, ...]) -> dict[str, Tensor]:
         """Features of `image` (N, 3, H, W, RGB in [0, 1]) at each named layer, in the weights' dtype."""
         unknown = set(layers) - set(self.names)

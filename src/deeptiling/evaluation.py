@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import asdict, dataclass, field
 
@@ -11,13 +12,14 @@ from torch import Tensor
 
 from .errors import DeeptilingError, invalid
 from .layouts import Box
-from .metrics import (SWD_LAYERS, Seam, band_offsets, boundary_band, box_seams, copy_fraction, find_exemplar,
+from .metrics import (SWD_LAYERS, Seam, band_offsets, boundary_band, box_seams, copy_between_tiles, copy_fraction,
+                      find_exemplar,
                       lbp_distance, seam_band, seam_baseline, sliced_wasserstein, unit_directions)
 from .session import Session
 from .statistics import layer_position_weights
 from .texture import Texture
 
-JSON_VERSION = 2
+JSON_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,7 @@ class Evaluation:
     lbp: float
     copy: float
     seams: tuple[SeamScore, ...]
+    copy_tiles: float | None = None  # copies between the tiles of a grown result (`copy_between_tiles`)
     seconds: float | None = None
     peak_memory_mb: float | None = None
     profiles: dict = field(default_factory=dict, compare=False, repr=False)  # seam name -> Tensor, for pictures
@@ -75,6 +78,7 @@ class Evaluation:
             "size": list(self.size),
             "exemplar_box": None if self.exemplar_box is None else list(self.exemplar_box),
             "metrics": {"gram": self.gram, "swd": self.swd, "lbp": self.lbp, "copy": self.copy,
+                        "copy_tiles": self.copy_tiles,
                         "seam": self.seam_mean, "seam_median": self.seam_median, "seam_worst": self.seam_worst,
                         "seconds": self.seconds, "peak_memory_mb": self.peak_memory_mb},
             "seams": [{**asdict(s), "at_seam": s.at_seam} for s in self.seams],
@@ -103,13 +107,13 @@ def check_region(region: Box, result: Texture, exemplar: Texture) -> Box:
 
 
 def evaluate(session: Session, result: Texture, region: Box | None = None, synthesized: np.ndarray | None = None,
-             seams: list[Seam] | None = None, filled: bool = False) -> Evaluation:
+             seams: list[Seam] | None = None, filled: bool = False, tiles: list[Box] | None = None) -> Evaluation:
     """Score `result` against the session's exemplar.
 
     The exemplar's box is `region` or found verbatim in `result`. The synthesized pixels are `synthesized`
     (H, W) or every opaque pixel outside the box. The seams are `seams` or the box's sides.
     With `filled` the result is a filled image: there is no box, `synthesized` is required, and the one seam is
-    the hole's whole boundary.
+    the hole's whole boundary. With `tiles` (a grown result's tiles) `copy_tiles` scores copies between them.
     """
     if filled:
         return _evaluate_fill(session, result, synthesized)
@@ -141,7 +145,10 @@ def evaluate(session: Session, result: Texture, region: Box | None = None, synth
         profiles[seam.name] = band[int(means.argmax())]  # the worst pair, along the seam
         scores.append(SeamScore(seam.name, seam.orientation, seam.at, seam.start, seam.end, float(means.max()),
                                 offsets, tuple(float(m) for m in means)))
-    return _scored(session, result, rgb, synthesized, box, tuple(scores), profiles)
+    scored = _scored(session, result, rgb, synthesized, box, tuple(scores), profiles)
+    if tiles is None:
+        return scored
+    return dataclasses.replace(scored, copy_tiles=copy_between_tiles(rgb, tiles, synthesized))
 
 
 def _evaluate_fill(session: Session, result: Texture, synthesized: np.ndarray) -> Evaluation:

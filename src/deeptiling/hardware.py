@@ -36,6 +36,21 @@ class Compute:
         return f"{self.device} {'bf16' if self.autocast else 'fp32'}"
 
 
+def available_memory(device: torch.device) -> int | None:
+    """Bytes a job can still allocate on `device`: the GPU's free memory, or the system's MemAvailable for the
+    CPU; None where it cannot be told."""
+    if device.type == "cuda":
+        return torch.cuda.mem_get_info(device)[0]
+    if device.type != "cpu":
+        return None
+    try:
+        with open("/proc/meminfo") as f:
+            fields = dict(line.split(":", 1) for line in f)
+        return int(fields["MemAvailable"].split()[0]) * 1024
+    except (OSError, KeyError, ValueError):
+        return None
+
+
 def cpu_has_bf16() -> bool:
     """True where the CPU computes bf16 natively (AVX512-BF16 or AMX); elsewhere bf16 is emulated and slow."""
     checks = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")

@@ -172,24 +172,63 @@ def copy_fraction(rgb: Tensor, mask: np.ndarray, exemplar: Tensor, seed: int = 0
     copy of some exemplar patch: RMS difference at most COPY_TOLERANCE. Estimated on up to COPY_SAMPLES
     seeded random pixels whose neighbourhood lies wholly in the synthesized region and is not flat (standard
     deviation at least COPY_MIN_STD); nan when there is none."""
+    query = _copy_queries(rgb, torch.from_numpy(mask), seed)
+    if query is None:
+        return float("nan")
+    return float((_nearest_rms(query[1], patches(exemplar, COPY_PATCH)) <= COPY_TOLERANCE).float().mean())
+
+
+def copy_between_tiles(rgb: Tensor, tiles, synthesized: np.ndarray, seed: int = 0) -> float:
+    """`copy_fraction` between the tiles of a grown result: the fraction of sampled synthesized
+    neighbourhoods that are a near-verbatim copy of a neighbourhood in another tile (`tiles`: boxes x, y, w, h;
+    a patch belongs to the tile it lies wholly in). Equal tiles score 1; tiles grown from their own noise, 0."""
+    height, width = synthesized.shape
+    owner = torch.full((height, width), -1)
+    for i, (x, y, w, h) in enumerate(tiles):
+        owner[y: y + h, x: x + w] = i
     k = COPY_PATCH
-    inside = torch.from_numpy(mask).float()[None, None]
-    whole = torch.nn.functional.avg_pool2d(inside, k, stride=1)[0, 0] > 1 - 1e-6
+    # A patch's tile, or -1 when it straddles two: the top-left and bottom-right pixels agree.
+    patch_owner = torch.where(owner[: height - k + 1, : width - k + 1] == owner[k - 1:, k - 1:],
+                              owner[: height - k + 1, : width - k + 1], -1).flatten()
+    query = _copy_queries(rgb, torch.from_numpy(synthesized), seed, patch_owner >= 0)
+    if query is None:
+        return float("nan")
+    chosen, rows = query
+    best = torch.full((len(rows),), float("inf"))
+    for i, (x, y, w, h) in enumerate(tiles):
+        if min(w, h) < k:
+            continue
+        others = patch_owner[chosen] != i
+        if others.any():
+            best[others] = torch.minimum(best[others],
+                                         _nearest_rms(rows[others], patches(rgb[:, y: y + h, x: x + w], k)))
+    return float((best <= COPY_TOLERANCE).float().mean())
+
+
+def _copy_queries(rgb: Tensor, mask: Tensor, seed: int, eligible: Tensor | None = None) -> tuple[Tensor, Tensor] | None:
+    """Up to COPY_SAMPLES seeded random positions whose 8x8 neighbourhood lies in `mask`, is not flat and (if
+    given) is `eligible` (flat over the patch grid), as (flat indices into the patch grid, patch rows); None
+    when there is none."""
+    k = COPY_PATCH
+    whole = torch.nn.functional.avg_pool2d(mask.float()[None, None], k, stride=1)[0, 0] > 1 - 1e-6
     all_patches = patches(rgb, k)
     textured = all_patches.std(dim=1) >= COPY_MIN_STD
-    candidates = (whole.flatten() & textured).nonzero()[:, 0]
+    candidates = (whole.flatten() & textured & (True if eligible is None else eligible)).nonzero()[:, 0]
     if len(candidates) == 0:
-        return float("nan")
+        return None
     g = torch.Generator().manual_seed(seed)
     chosen = candidates[torch.randperm(len(candidates), generator=g)[:COPY_SAMPLES]]
-    query = all_patches[chosen]
+    return chosen, all_patches[chosen]
+
+
+def _nearest_rms(query: Tensor, reference: Tensor) -> Tensor:
+    """Each query row's RMS difference to its nearest `reference` row."""
     query_sq = query.pow(2).sum(1, keepdim=True)
     best = torch.full((len(query),), float("inf"))
-    for chunk in patches(exemplar, k).split(16384):  # squared distances |q|^2 - 2 q.b + |b|^2, by chunks
+    for chunk in reference.split(16384):  # squared distances |q|^2 - 2 q.b + |b|^2, by chunks
         d = query_sq - 2 * query @ chunk.T + chunk.pow(2).sum(1)
         best = torch.minimum(best, d.min(1).values)
-    rms = best.clamp_min(0).div(query.shape[1]).sqrt()
-    return float((rms <= COPY_TOLERANCE).float().mean())
+    return best.clamp_min(0).div(query.shape[1]).sqrt()
 
 
 def grid_seams(tiles, exemplar_box, synthesized: np.ndarray) -> list[Seam]:

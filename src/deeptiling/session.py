@@ -17,7 +17,7 @@ from .config import ANCHORS, ExtendSpec, FillSpec, GrowSpec, Options
 from .encoder import Encoder
 from .errors import DeeptilingError, invalid
 from .events import Callback, ignore
-from .hardware import resolve
+from .hardware import available_memory, resolve
 from .initialization import paper_alpha
 from .layouts import Box, extend_layout
 from .statistics import gram, gram_loss, layer_position_weights, reached
@@ -27,6 +27,9 @@ from .weights import load_weights
 
 FILL_TILE = (256, 256)
 FILL_ONE_WINDOW = 384
+# Peak bytes per value the network outputs up to pool4, forward and backward, with the Gram rows and the
+# optimizer: measured 16 (128x256 canvas) and 11 (256x512) on the CPU in bf16; the larger is kept.
+MEMORY_PER_VALUE = 16
 
 
 @dataclass(frozen=True)
@@ -131,6 +134,16 @@ class Session:
                 f"memory: out of memory synthesizing a {width}x{height} canvas on {self.compute.describe()}; "
                 "use grow for large outputs (it works tile by tile) or pass a smaller --tile") from None
 
+    def check_memory(self, width: int, height: int, advice: str) -> None:
+        """Refuse, before any work, a canvas (or a tile's window) of `width` x `height` whose synthesis would
+        not fit in the device's available memory; `advice` says what to pass instead."""
+        deepest = max(LAYER_WEIGHTS, key=self.encoder.names.index)
+        need = MEMORY_PER_VALUE * self.encoder.activations(height, width, deepest)
+        have = available_memory(self.compute.device)
+        if have is not None and need > have:
+            raise DeeptilingError(f"memory: synthesizing a {width}x{height} canvas needs about {need / 1e9:.1f} GB "
+                                  f"on {self.compute.device}, and {have / 1e9:.1f} GB is available; {advice}")
+
     def _usable(self, scale: int) -> bool:
         """Whether the exemplar still has statistics at every layer when downsampled by `scale`."""
         if scale == 1:
@@ -156,6 +169,8 @@ class Session:
         """Merge a new tile with the original on one side and synthesize it (the paper's deep tiling)."""
         start = time.perf_counter()
         placement = extend_layout(self.exemplar, spec)
+        self.check_memory(placement.layout.size[1], placement.layout.size[0],
+                          "use grow for large outputs (it works tile by tile)")
         rgb = self.synthesize(placement.layout, placement.extent, callback)
         x, y, w, h = placement.tile
         tile = rgb[:, y: y + h, x: x + w]
@@ -182,6 +197,7 @@ class Session:
         tile = spec.tile or (ew, eh)
         tiling.check_job((width, height), tile, self.texture.pixels.shape[2] * self.texture.pixels.itemsize,
                          directory)
+        self._check_window((width, height), tile)
         cells = [t for t in tiling.grid((width, height), tile, box[:2]) if not _inside(t, box)]
         tiles = tiling.grow_order(cells, box)
 
@@ -213,6 +229,7 @@ class Session:
         hole = (int(cols.min()), int(rows.min()), int(cols.max() - cols.min() + 1), int(rows.max() - rows.min() + 1))
         # A hole that fits in one tile is filled in one window; larger ones in a grid from its corner.
         tile = spec.tile or (hole[2:] if max(hole[2:]) <= FILL_ONE_WINDOW else FILL_TILE)
+        self._check_window((image.width, image.height), tile)
         tiles = tiling.fill_order(
             [t for t in tiling.grid((image.width, image.height), tile, hole[:2])
              if missing[t[1]: t[1] + t[3], t[0]: t[0] + t[2]].any()], ~missing)
@@ -227,6 +244,11 @@ class Session:
                        "exemplar": tiling.digest(self.texture.pixels, None if self.known is None else self.known.numpy())}
         extent = min(self.texture.width, self.texture.height)
         return self._tiled(directory, resume, fingerprint, tiles, prepare, None, extent, image, callback, max_tiles)
+
+    def _check_window(self, size: tuple[int, int], tile: tuple[int, int]) -> None:
+        """`check_memory` for the largest window of a tiled job: a tile and its margin, inside the canvas."""
+        w, h = (min(s, t + 2 * tiling.MARGIN) for s, t in zip(size, tile))
+        self.check_memory(w, h, "pass a smaller --tile")
 
     def _weights_digest(self) -> str:
         """The network's weights, so a job never resumes with other weights than it started with."""
