@@ -46,3 +46,23 @@ def save_tiny_weights(path) -> str:
 @pytest.fixture
 def tiny_weights(tmp_path) -> str:
     return save_tiny_weights(tmp_path / "tiny.pth")
+
+
+def material_maps(size: int = 48, seed: int = 0) -> dict[str, np.ndarray]:
+    """A small material, each map derived from one height field: the height (16-bit grey), its normal map
+    (8-bit RGB, OpenGL), an albedo that is a colour ramp of the height (8-bit RGB) and a roughness that is its
+    inverse (8-bit grey)."""
+    import torch
+
+    from deeptiling.material import encode_normals, normals_from_height
+
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[0:size, 0:size]
+    height = 0.5 + 0.25 * np.sin(x / 2.5) * np.cos(y / 3.5) + 0.1 * rng.standard_normal((size, size))
+    height = np.clip(height, 0, 1).astype(np.float32)
+    normal = encode_normals(normals_from_height(torch.from_numpy(height), 8.0)).permute(1, 2, 0).numpy()
+    albedo = np.stack([0.3 + 0.6 * height, 0.2 + 0.3 * height, 0.1 + 0.1 * height], axis=-1)
+    return {"height": np.rint(height * 65535).astype(np.uint16),
+            "normal": np.rint(normal * 255).astype(np.uint8),
+            "color": np.rint(albedo * 255).astype(np.uint8),
+            "roughness": np.rint((1 - height) * 255).astype(np.uint8)}

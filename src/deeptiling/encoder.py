@@ -93,12 +93,19 @@ class Encoder(nn.Module):
         return total
 
     def forward(self, image: Tensor, layers: tuple[str, ...]) -> dict[str, Tensor]:
-        """Features of `image` (N, 3, H, W, RGB in [0, 1]) at each named layer, in the weights' dtype."""
+        """Features of `image` (N, 3K, H, W, RGB in [0, 1]) at each named layer, in the weights' dtype.
+
+        With K > 1 (a material: K maps' RGB in turn) every map goes through the network on its own and their
+        features are concatenated along the channels, map by map: (N, K * C, h, w).
+        """
         unknown = set(layers) - set(self.names)
         if unknown:
             raise ValueError(f"unknown layers {sorted(unknown)}; known: {', '.join(self.names)}")
-        last = max(self.names.index(n) for n in layers)
-        x = self.input(image.to(self.input.weight.dtype))
+        n, channels, height, width = image.shape
+        if channels % 3:
+            raise ValueError(f"expected 3 channels per map, got {channels}")
+        last = max(self.names.index(name) for name in layers)
+        x = self.input(image.reshape(n * channels // 3, 3, height, width).to(self.input.weight.dtype))
         out: dict[str, Tensor] = {}
         for name in self.names[: last + 1]:
             if name.startswith("conv"):
@@ -108,7 +115,7 @@ class Encoder(nn.Module):
             else:
                 x = F.avg_pool2d(x, 2)
             if name in layers:
-                out[name] = x
+                out[name] = x if channels == 3 else x.reshape(n, -1, *x.shape[2:])
         return out
 
 

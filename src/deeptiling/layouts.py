@@ -39,14 +39,14 @@ def extended_size(spec: ExtendSpec, height: int, width: int) -> tuple[int, int, 
 
 
 def extend_layout(original: Tensor, spec: ExtendSpec) -> Placement:
-    """The paper's merged image: `original` (3, h, w) and a new tile on the side `spec.direction`."""
-    _, h, w = original.shape
+    """The paper's merged image: `original` (C, h, w) and a new tile on the side `spec.direction`."""
+    channels, h, w = original.shape
     th, tw = tile_size(spec, h, w)
     horizontal = spec.direction in ("right", "left")
     width, height, _ = extended_size(spec, h, w)
     ox, oy, tx, ty = {"right": (0, 0, w, 0), "left": (tw, 0, 0, 0),
                       "down": (0, 0, 0, h), "up": (0, th, 0, 0)}[spec.direction]
-    canvas = torch.zeros(3, height, width)
+    canvas = torch.zeros(channels, height, width)
     canvas[:, oy: oy + h, ox: ox + w] = original
     known = torch.zeros(height, width, dtype=torch.bool)
     known[oy: oy + h, ox: ox + w] = True

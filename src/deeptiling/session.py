@@ -22,7 +22,8 @@ from .initialization import paper_alpha
 from .layouts import Box, extend_layout
 from .statistics import gram, gram_loss, layer_position_weights, reached
 from .synthesis import LAYER_WEIGHTS, Layout, covered, downsample, synthesize
-from .texture import Texture, compose, from_array
+from .material import Map, Material, as_material
+from .texture import Texture
 from .weights import load_weights
 
 FILL_TILE = (256, 256)
@@ -37,20 +38,22 @@ class Extension:
     """The result of `Session.extend`."""
 
     pixels: np.ndarray  # (H, W, C) in the exemplar's pixel format; the original's pixels bit-exact
-    rgb: Tensor  # (3, H, W) float RGB of the merged image
+    rgb: Tensor  # (3K, H, W) float RGB of the merged image (K maps of a material, in turn)
     original: Box  # where the original sits, (x, y, width, height)
     tile: Box  # where the new tile sits
     synthesized: np.ndarray  # (H, W) bool: the pixels that were synthesized
     loss: float  # eq. (2) of the merged image against the original, fp32
     tile_loss: float  # eq. (2) of the tile alone against the original, fp32
     seconds: float
+    maps: tuple[np.ndarray, ...] = ()  # every map's pixels, for a material (`pixels` is the first)
 
 
 @dataclass(frozen=True)
 class Tiled:
     """The result of `Session.grow` and `Session.fill`."""
 
-    pixels: np.ndarray  # (H, W, C) in the input's pixel format; memory-mapped when a directory was given
+    pixels: np.ndarray  # (H, W, C) in the input's pixel format (a material's maps stacked, see `Material`);
+    # memory-mapped when a directory was given
     tiles: tuple[Box, ...]  # in the order they were synthesized
     exemplar: Box | None  # where the exemplar sits in the output (grow), else None
     seconds: float
@@ -60,10 +63,12 @@ class Tiled:
 class Session:
     """The encoder, the exemplar and its Gram targets per scale."""
 
-    def __init__(self, exemplar: Texture | np.ndarray, options: Options = Options(),
+    def __init__(self, exemplar: Material | Map | Texture | np.ndarray, options: Options = Options(),
                  encoder: Encoder | None = None, known: np.ndarray | None = None):
-        """`known` (H, W) bool restricts the exemplar to those pixels (fill learns from an image's known part)."""
-        self.texture = exemplar if isinstance(exemplar, Texture) else from_array(exemplar)
+        """`exemplar` is a texture, or a material whose maps are synthesized together. `known` (H, W) bool
+        restricts the exemplar to those pixels (fill learns from an image's known part)."""
+        self.material = as_material(exemplar)
+        self.texture = self.material.maps[0].texture  # the first map: the size, and what evaluate compares
         self.known = None if known is None else torch.from_numpy(np.asarray(known, bool))
         if self.known is not None and tuple(self.known.shape) != (self.texture.height, self.texture.width):
             raise invalid("known", f"{self.known.shape[1]}x{self.known.shape[0]}",
@@ -80,7 +85,7 @@ class Session:
             s = self.encoder.stride("pool4")
             raise DeeptilingError(f"exemplar: too little known texture; it needs at least one fully known {s}x{s} "
                                   "block (pass another image with --exemplar)")
-        self.exemplar = self.texture.rgb()
+        self.exemplar = self.material.rgb()
         self._targets: dict[tuple[int, bool], dict[str, Tensor]] = {}
         memory_format = torch.channels_last if self.compute.channels_last else torch.contiguous_format
         self._network = self.encoder.to(self.compute.device, memory_format=memory_format)  # fp32: reported losses
@@ -124,8 +129,8 @@ class Session:
         schedule = dataclasses.replace(self.schedule, scales=tuple(s for s, _ in stages),
                                        iterations=tuple(n for _, n in stages))
         try:
-            return synthesize(layout, self.targets, self._working, self.compute, schedule, self.options, alpha,
-                              callback, self.options.seed if seed is None else seed)
+            rgb = synthesize(layout, self.targets, self._working, self.compute, schedule, self.options, alpha,
+                             callback, self.options.seed if seed is None else seed)
         except (torch.OutOfMemoryError, MemoryError, RuntimeError) as e:
             if not isinstance(e, (torch.OutOfMemoryError, MemoryError)) and "alloc" not in str(e).lower():
                 raise
@@ -133,12 +138,14 @@ class Session:
             raise DeeptilingError(
                 f"memory: out of memory synthesizing a {width}x{height} canvas on {self.compute.describe()}; "
                 "use grow for large outputs (it works tile by tile) or pass a smaller --tile") from None
+        return self.material.constrain(rgb, layout.synth)
 
     def check_memory(self, width: int, height: int, advice: str) -> None:
         """Refuse, before any work, a canvas (or a tile's window) of `width` x `height` whose synthesis would
         not fit in the device's available memory; `advice` says what to pass instead."""
         deepest = max(LAYER_WEIGHTS, key=self.encoder.names.index)
-        need = MEMORY_PER_VALUE * self.encoder.activations(height, width, deepest)
+        maps = len(self.material.maps)
+        need = MEMORY_PER_VALUE * maps * self.encoder.activations(height, width, deepest)
         have = available_memory(self.compute.device)
         if have is not None and need > have:
             raise DeeptilingError(f"memory: synthesizing a {width}x{height} canvas needs about {need / 1e9:.1f} GB "
@@ -175,10 +182,10 @@ class Session:
         x, y, w, h = placement.tile
         tile = rgb[:, y: y + h, x: x + w]
         tile_loss = self.loss(tile) if min(w, h) >= self.encoder.min_size else float("nan")
-        pixels = compose(self.texture, rgb, placement.layout.synth.numpy(), placement.original[:2])
-        return Extension(pixels, rgb, placement.original, placement.tile, placement.layout.synth.numpy(),
-                         self.loss(rgb, placement.layout.valid),
-                         tile_loss, time.perf_counter() - start)
+        maps = self.material.compose(rgb, placement.layout.synth.numpy(), placement.original[:2])
+        return Extension(maps[0], rgb, placement.original, placement.tile, placement.layout.synth.numpy(),
+                         self.loss(rgb, placement.layout.valid), tile_loss, time.perf_counter() - start,
+                         tuple(maps) if len(maps) > 1 else ())
 
 
     def grow(self, spec: GrowSpec = GrowSpec(), directory: Path | None = None, resume: bool = False,
@@ -195,25 +202,31 @@ class Session:
         fx, fy = ANCHORS[spec.anchor]
         box = (round((width - ew) * fx), round((height - eh) * fy), ew, eh)
         tile = spec.tile or (ew, eh)
-        tiling.check_job((width, height), tile, self.texture.pixels.shape[2] * self.texture.pixels.itemsize,
-                         directory)
+        stacked = self.material.pixels
+        tiling.check_job((width, height), tile, stacked.shape[2] * stacked.itemsize, directory)
         self._check_window((width, height), tile)
         cells = [t for t in tiling.grid((width, height), tile, box[:2]) if not _inside(t, box)]
         tiles = tiling.grow_order(cells, box)
 
         def prepare(d: Path) -> tiling.Canvas:
-            canvas = tiling.Canvas.create(d, (height, width, self.texture.pixels.shape[2]), self.texture.pixels.dtype)
-            canvas.write(box, self.texture.pixels, np.ones((eh, ew), bool))
+            canvas = tiling.Canvas.create(d, (height, width, stacked.shape[2]), stacked.dtype)
+            canvas.write(box, stacked, np.ones((eh, ew), bool))
             return canvas
 
         fingerprint = {"command": "grow", "options": dataclasses.asdict(self.options), "weights": self._weights_digest(),
-                       "spec": dataclasses.asdict(spec), "exemplar": tiling.digest(self.texture.pixels)}
-        return self._tiled(directory, resume, fingerprint, tiles, prepare, box, min(ew, eh), self.texture, callback,
+                       "spec": dataclasses.asdict(spec), "exemplar": tiling.digest(stacked)}
+        return self._tiled(directory, resume, fingerprint, tiles, prepare, box, min(ew, eh), self.material, callback,
                            max_tiles)
 
-    def fill(self, image: Texture, missing: np.ndarray, spec: FillSpec = FillSpec(), directory: Path | None = None,
-             resume: bool = False, callback: Callback = ignore, max_tiles: int | None = None) -> Tiled:
-        """Synthesize the `missing` (H, W) pixels of `image`; the others come back bit-exact."""
+    def fill(self, image: Material | Texture, missing: np.ndarray, spec: FillSpec = FillSpec(),
+             directory: Path | None = None, resume: bool = False, callback: Callback = ignore,
+             max_tiles: int | None = None) -> Tiled:
+        """Synthesize the `missing` (H, W) pixels of `image` (a texture, or a material with the session's map
+        kinds); the others come back bit-exact."""
+        image = as_material(image)
+        if [m.kind for m in image.maps] != [m.kind for m in self.material.maps]:
+            raise DeeptilingError(f"fill: the image's maps ({', '.join(m.kind for m in image.maps)}) are not the "
+                                  f"exemplar's ({', '.join(m.kind for m in self.material.maps)})")
         if missing.shape != (image.height, image.width):
             raise invalid("mask", f"{missing.shape[1]}x{missing.shape[0]}", f"the image's size {image.width}x{image.height}")
         if not missing.any():
@@ -234,14 +247,17 @@ class Session:
             [t for t in tiling.grid((image.width, image.height), tile, hole[:2])
              if missing[t[1]: t[1] + t[3], t[0]: t[0] + t[2]].any()], ~missing)
 
+        stacked = image.pixels
+
         def prepare(d: Path) -> tiling.Canvas:
-            canvas = tiling.Canvas.create(d, image.pixels.shape, image.pixels.dtype)
-            canvas.write((0, 0, image.width, image.height), image.pixels, ~missing)
+            canvas = tiling.Canvas.create(d, stacked.shape, stacked.dtype)
+            canvas.write((0, 0, image.width, image.height), stacked, ~missing)
             return canvas
 
         fingerprint = {"command": "fill", "options": dataclasses.asdict(self.options), "weights": self._weights_digest(),
-                       "spec": dataclasses.asdict(spec), "image": tiling.digest(image.pixels, missing),
-                       "exemplar": tiling.digest(self.texture.pixels, None if self.known is None else self.known.numpy())}
+                       "spec": dataclasses.asdict(spec), "image": tiling.digest(stacked, missing),
+                       "exemplar": tiling.digest(self.material.pixels,
+                                                 None if self.known is None else self.known.numpy())}
         extent = min(self.texture.width, self.texture.height)
         return self._tiled(directory, resume, fingerprint, tiles, prepare, None, extent, image, callback, max_tiles)
 

@@ -32,7 +32,7 @@ RANGE_PENALTY = 1.0
 class Layout:
     """A canvas, which pixels of it are given and which are to be synthesized."""
 
-    canvas: Tensor  # (3, H, W) RGB in [0, 1]; values where neither known nor synthesized are ignored
+    canvas: Tensor  # (3K, H, W) RGB in [0, 1] of K maps; values where neither known nor synthesized are ignored
     known: Tensor  # (H, W) bool: given pixels, which come back unchanged
     synth: Tensor  # (H, W) bool: pixels to synthesize, disjoint from `known`
 

@@ -26,7 +26,7 @@ from .events import Callback, TileFinished, TileStarted
 from .layouts import Box
 from .synthesis import Layout
 from .formats import TIFF_SUFFIXES, TIFF_TILE, check_output, save, save_tiff
-from .texture import Texture
+from .material import Material
 
 # Context around each tile. pool4's receptive field is 124 px; 128 covers it and keeps windows aligned to
 # pool4's 16 px cells.
@@ -246,12 +246,10 @@ def _holds(directory: Path, fingerprint: dict) -> bool:
 
 
 def run_tiles(session, canvas: Canvas, tiles: list[Box], state: State, directory: Path, extent: int,
-              like: Texture, callback: Callback, max_tiles: int | None = None) -> bool:
+              like: Material, callback: Callback, max_tiles: int | None = None) -> bool:
     """Synthesize the tiles not done yet, in order, saving the state after each; at most `max_tiles` of them.
     Returns whether every tile is done."""
     height, width = canvas.shape[:2]
-    cc = like.colour_channels
-    alpha = canvas.shape[2] > cc
     stop = len(tiles) if max_tiles is None else min(len(tiles), state.done + max_tiles)
     for index in range(state.done, stop):
         tile = tiles[index]
@@ -266,12 +264,9 @@ def run_tiles(session, canvas: Canvas, tiles: list[Box], state: State, directory
         synth &= ~known
         loss = float("nan")
         if synth.any():
-            layout = Layout(Texture(pixels, like.value_range).rgb(), torch.from_numpy(known),
-                            torch.from_numpy(synth))
+            layout = Layout(like.rgb_of(pixels), torch.from_numpy(known), torch.from_numpy(synth))
             rgb = session.synthesize(layout, extent, seed=tile_seed(session.options.seed, index))
-            pixels[..., :cc][synth] = like.encode(rgb)[synth]
-            if alpha:
-                pixels[..., -1][synth] = like.opaque
+            like.encode_into(pixels, rgb, synth)
             loss = session.loss(rgb, layout.valid)
             inside = (slice(y - y0, y - y0 + h), slice(x - x0, x - x0 + w))
             canvas.write(tile, pixels[inside], (known | synth)[inside])
