@@ -87,10 +87,10 @@ def test_usage_errors_are_one_line_and_exit_2(capsys, wall, tmp_path, flags, mes
 
 
 def test_missing_input_is_an_argument_error(capsys):
-    with pytest.raises(SystemExit) as e:
-        main(["extend"])
-    assert e.value.code == 2
-    assert "the following arguments are required: input" in capsys.readouterr().err
+    assert main(["extend"]) == 2
+    assert "input: got none, expected one of INPUT, --material or --maps" in capsys.readouterr().err
+    assert main(["extend", "a.png", "--material", "bricks/"]) == 2
+    assert "input: got INPUT and --material, expected one of" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("make, message", [

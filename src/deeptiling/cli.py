@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -12,9 +13,10 @@ import numpy as np
 from tqdm import tqdm
 
 from . import formats, texture
-from .config import ExtendSpec, FillSpec, GrowSpec, Options
+from .config import ExtendSpec, FillSpec, GrowSpec, MapSpec, Options
 from .errors import DeeptilingError, InvalidParameter
 from .events import Event, StageStarted, Step, TileFinished, TileStarted
+from .material import Material, find_maps, load_map, load_material, to_convention
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -57,7 +59,7 @@ def _dimensions(name: str):
     return parse
 
 
-_TYPES = {"str": str, "int": int, "float": float, "float | None": float, "bool": bool, "bool | None": bool,
+_TYPES = {"str": str, "str | None": str, "int": int, "float": float, "float | None": float, "bool": bool, "bool | None": bool,
           "tuple[int, ...] | None": "ints", "tuple[float, float]": "floats",
           "tuple[int, int]": "dimensions", "tuple[int, int] | None": "dimensions"}
 
@@ -168,8 +170,16 @@ NETWORK_FIELDS = ("device", "precision", "weights")
 
 
 def _common(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("input", help=f"image file, or a built-in example: {EXAMPLES_HELP}")
-    parser.add_argument("-o", "--output", help="output image (default: INPUT_<what>.png beside the input)")
+    parser.add_argument("input", nargs="?", help=f"image file, or a built-in example: {EXAMPLES_HELP}")
+    parser.add_argument("--material", metavar="DIR_OR_PREFIX",
+                        help="grow a material's maps together: the files in DIR, or named PREFIX*, whose names end "
+                             "in a map kind (_Color, _NormalGL, _Roughness, _Height, ...)")
+    parser.add_argument("--maps", nargs="+", metavar="KIND=FILE",
+                        help="grow these maps together, e.g. color=a.png normal=n.png height=h.exr")
+    parser.add_argument("-o", "--output",
+                        help="output image (default: INPUT_<what>.png beside the input); for a material, a "
+                             "folder (ending in /) or a name prefix")
+    add_fields(parser, MapSpec)
     _max_pixels(parser)
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress bar and no summary")
     _report_flags(parser)
@@ -202,16 +212,33 @@ def _peak_memory_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux reports KiB
 
 
-def _publish(args: argparse.Namespace, session, result: texture.Texture, evaluation) -> None:
-    """Print the evaluation (table or JSON) and write the picture, as the flags ask."""
-    from .report import render
+def _publish(args: argparse.Namespace, session, results: list[texture.Texture], evaluation) -> None:
+    """Print the evaluation (table or JSON) and write the picture, as the flags ask; for a material, one table
+    and one picture per map, then the maps' consistency."""
+    from .evaluation import SetEvaluation
+    from .report import render, stacked
 
+    per_map = evaluation.maps if isinstance(evaluation, SetEvaluation) else {None: evaluation}
     if args.report:
-        formats.save(np.asarray(render(result.rgb(), session.exemplar, evaluation).image), args.report)
+        exemplars = session.exemplar.split(3)
+        formats.save(np.asarray(stacked([render(r.rgb(), ex, e).image for r, ex, e in
+                                         zip(results, exemplars, per_map.values())])), args.report)
     if args.json:
         print(evaluation.to_json())
     elif not getattr(args, "quiet", False) or args.command == "evaluate":
-        print(format_table(evaluation))
+        for kind, e in per_map.items():
+            print(format_table(e) if kind is None else f"[{kind}]\n{format_table(e)}")
+        if isinstance(evaluation, SetEvaluation):
+            print(format_consistency(evaluation))
+
+
+def format_consistency(evaluation) -> str:
+    rows = [(f"correlation {k}", f"{a:.3f} exemplar, {b:.3f} result") for k, (a, b) in evaluation.correlations.items()]
+    if evaluation.normal_angle is not None:
+        a, b = evaluation.normal_angle
+        rows.append(("normal vs height", f"{a:.2f} deg exemplar, {b:.2f} deg result"))
+    width = max((len(name) for name, _ in rows), default=0) + 2
+    return "[consistency]\n" + "\n".join(f"{name:<{width}}{value}" for name, value in rows)
 
 
 def format_table(evaluation) -> str:
@@ -234,36 +261,100 @@ def _run_extend(args: argparse.Namespace) -> int:
 
     spec = build_options(ExtendSpec, args)
     options = build_options(Options, args)
-    out = _output_path(args, spec.direction)
-    image = texture.load(args.input, args.max_pixels)
-    width, height, alpha = extended_size(spec, image.height, image.width)
-    _check_outputs(args, out, width, height, image.pixels.shape[2] + (alpha and not image.has_alpha),
-                   image.pixels.dtype)
-    session = Session(image, options)
+    material, outs = _inputs(args, spec.direction)
+    width, height, alpha = extended_size(spec, material.height, material.width)
+    _check_outputs(args, material, outs, width, height, extra_alpha=alpha)
+    session = Session(material, options)
     with Progress(args.quiet) as progress:
         result = session.extend(spec, progress)
-    formats.save(result.pixels, out)
+    for m, pixels, out in zip(material.maps, result.maps or (result.pixels,), outs):
+        _prepare_folder(out)
+        formats.save(to_convention(pixels, m, args.to_convention), out)
     if not args.quiet:
         h, w = result.pixels.shape[:2]
-        print(f"wrote {out} ({w}x{h}); loss {result.loss:.3e} (merged), {result.tile_loss:.3e} (tile); "
+        print(f"wrote {_listed(outs)} ({w}x{h}); loss {result.loss:.3e} (merged), {result.tile_loss:.3e} (tile); "
               f"{result.seconds:.1f} s", file=sys.stderr if args.json else sys.stdout)
     if args.report or args.json:
-        from .evaluation import evaluate
-
-        made = texture.from_array(result.pixels)
-        evaluation = dataclasses.replace(
-            evaluate(session, made, result.original, synthesized=result.synthesized),
-            seconds=result.seconds, peak_memory_mb=_peak_memory_mb())
-        _publish(args, session, made, evaluation)
+        made = [texture.from_array(p) for p in result.maps or (result.pixels,)]
+        _evaluate_result(args, session, made, result.synthesized, result.seconds, region=result.original)
     return EXIT_OK
 
 
-def _check_outputs(args: argparse.Namespace, out: Path, width: int, height: int, channels: int, dtype) -> None:
-    """Every file the command will write, checked before any work starts; what the output's format would lose
-    is said in one line (a warning: the user chose the format)."""
-    lost = formats.check_output(out, width, height, channels, dtype)
+def _inputs(args: argparse.Namespace, what: str) -> tuple[Material, list[Path]]:
+    """The input texture or material (INPUT, --material or --maps), and the output path of each map."""
+    spec = build_options(MapSpec, args)
+    given = [flag for flag, value in (("INPUT", args.input), ("--material", args.material), ("--maps", args.maps))
+             if value]
+    if len(given) != 1:
+        raise InvalidParameter(f"input: got {' and '.join(given) or 'none'}, expected one of INPUT, --material "
+                               "or --maps")
+    if args.input:
+        return Material((load_map(args.input, spec, args.max_pixels),)), [_output_path(args, what)]
+    if spec.map is not None:
+        raise InvalidParameter(f"map: got {spec.map!r} with a material, whose kinds come from the file names or "
+                               "--maps; drop --map")
+    paths = find_maps(args.material) if args.material else _named_maps(args.maps)
+    material = load_material(paths, spec, args.max_pixels)
+    sources = [paths[m.kind] for m in material.maps]
+    return material, _set_outputs(args, sources, what)
+
+
+def _named_maps(pairs: list[str]) -> dict[str, Path]:
+    maps: dict[str, Path] = {}
+    for pair in pairs:
+        kind, _, path = pair.partition("=")
+        if not path:
+            raise InvalidParameter(f"maps: got {pair!r}, expected KIND=FILE, e.g. normal=wall_n.png")
+        if kind in maps:
+            raise InvalidParameter(f"maps: got {kind!r} twice, expected each kind once")
+        maps[kind] = Path(path)
+    return maps
+
+
+def _set_outputs(args: argparse.Namespace, sources: list[Path], what: str) -> list[Path]:
+    """Where each map of a material goes, keeping its name and format: into the folder -o names (an existing
+    folder, or one ending in /), under the prefix -o names (PREFIX_<the map's own suffix>), or by default into
+    a folder <material>_<what>/ beside the maps."""
+    stems = [p.stem for p in sources]
+    common = os.path.commonprefix(stems) if len(stems) > 1 else ""
+    base = common.rstrip("_- ") or "material"
+    if args.output is None:
+        folder = sources[0].parent / f"{base}_{what}"
+        return [folder / p.name for p in sources]
+    out = Path(args.output)
+    if args.output.endswith(("/", os.sep)) or out.is_dir():
+        outs = [out / p.name for p in sources]
+    else:
+        outs = [out.parent / f"{out.name}_{p.stem[len(common):].lstrip('_- ') or p.stem}{p.suffix}" for p in sources]
+    for source, target in zip(sources, outs):
+        if target.exists() and target.resolve() == source.resolve():
+            raise InvalidParameter(f"output: {target} is an input map; choose another -o")
+    return outs
+
+
+def _prepare_folder(out: Path) -> None:
+    """Make a material's output folder, whose parent `_check_outputs` checked."""
+    out.parent.mkdir(exist_ok=True)
+
+
+def _listed(paths: list[Path]) -> str:
+    return str(paths[0]) if len(paths) == 1 else f"{len(paths)} maps in {paths[0].parent}"
+
+
+def _check_outputs(args: argparse.Namespace, material: Material, outs: list[Path], width: int, height: int,
+                   extra_alpha: bool = False) -> None:
+    """Every file the command will write, checked before any work starts; what an output's format would lose
+    is said in one line each (a warning: the user chose the format). `extra_alpha`: a transparent part is
+    added to maps without alpha."""
+    warnings = []
+    for m, out in zip(material.maps, outs):
+        pixels = m.texture.pixels
+        channels = pixels.shape[2] + (extra_alpha and not m.texture.has_alpha)
+        # A material's output folder is made just before writing: its parent must take it.
+        probe = out if args.input or out.parent.exists() else out.parent.parent / out.name
+        warnings.append(formats.check_output(probe, width, height, channels, pixels.dtype))
     _check_report(args)
-    if lost:
+    for lost in filter(None, warnings):
         print(f"deeptiling: warning: {lost}", file=sys.stderr)
 
 
@@ -277,27 +368,39 @@ def _check_report(args: argparse.Namespace) -> None:
 
 def _run_evaluate(args: argparse.Namespace) -> int:
     from .config import check_pair
-    from .evaluation import evaluate
+    from .evaluation import evaluate, evaluate_set
+    from .metrics import find_exemplar, grid_seams
     from .session import Session
+    from .tiling import grid
 
     if args.tile is not None:
         check_pair("tile", args.tile, "WIDTHxHEIGHT, positive integers")
     _check_report(args)
-    result = texture.load(args.input, args.max_pixels)
-    session = Session(texture.load(args.exemplar, args.max_pixels), build_options(Options, args))
-    if args.tile is None:
-        evaluation = evaluate(session, result, args.region)
-    else:  # a grown texture: score the seams of the tile grid aligned with the exemplar
-        from .metrics import find_exemplar, grid_seams
-        from .tiling import grid
-
-        box = args.region or find_exemplar(result.pixels[..., : result.colour_channels],
-                                           session.texture.pixels[..., : session.texture.colour_channels])
+    spec = build_options(MapSpec, args)
+    results, _ = _inputs(args, "evaluated")
+    if len(results.maps) == 1:
+        exemplar = Material((load_map(args.exemplar, spec, args.max_pixels, kind=results.maps[0].kind),))
+    else:  # the exemplar is a material too: its maps, by kind
+        exemplar = load_material({k: v for k, v in find_maps(args.exemplar).items()
+                                  if k in {m.kind for m in results.maps}}, spec, args.max_pixels)
+        if [m.kind for m in exemplar.maps] != [m.kind for m in results.maps]:
+            raise DeeptilingError(f"exemplar: {args.exemplar} has the maps {', '.join(m.kind for m in exemplar.maps)}, "
+                                  f"the result {', '.join(m.kind for m in results.maps)}")
+    session = Session(exemplar, build_options(Options, args))
+    result, ex = results.maps[0].texture, exemplar.maps[0].texture
+    box = args.region or find_exemplar(result.pixels[..., : result.colour_channels],
+                                       ex.pixels[..., : ex.colour_channels])
+    alpha = result.alpha()
+    synthesized = np.ones((result.height, result.width), bool) if alpha is None else alpha > 0
+    synthesized[box[1]: box[1] + box[3], box[0]: box[0] + box[2]] = False
+    how = {"region": box}
+    if args.tile is not None:  # a grown texture: score the seams of the tile grid aligned with the exemplar
         tiles = [t for t in grid((result.width, result.height), args.tile, box[:2]) if t != box]
-        synthesized = np.ones((result.height, result.width), bool)
-        synthesized[box[1]: box[1] + box[3], box[0]: box[0] + box[2]] = False
-        evaluation = evaluate(session, result, box, synthesized, grid_seams(tiles, box, synthesized), tiles=tiles)
-    _publish(args, session, result, evaluation)
+        how.update(seams=grid_seams(tiles, box, synthesized), tiles=tiles)
+    textures = [m.texture for m in results.maps]
+    evaluation = evaluate(session, result, synthesized=synthesized, **how) if len(textures) == 1 else \
+        evaluate_set(session, textures, synthesized, **how)
+    _publish(args, session, textures, evaluation)
     return EXIT_OK
 
 
@@ -318,43 +421,57 @@ def _tiled_flags(parser: argparse.ArgumentParser) -> None:
                         help="stop after N tiles, keeping the state; --resume goes on")
 
 
-def _finish_tiled(args, session, result, out: Path, directory: Path, missing: np.ndarray | None = None) -> int:
-    """Write a finished grow or fill (a fill passes its `missing` mask), then evaluate it if asked."""
+def _evaluate_result(args, session, results: list[texture.Texture], synthesized: np.ndarray, seconds: float,
+                     **how) -> None:
+    """Evaluate a result right after synthesis (`how`: evaluate's region, seams, filled, tiles) and publish."""
+    from .evaluation import evaluate, evaluate_set
+
+    if len(results) == 1:
+        evaluation = evaluate(session, results[0], synthesized=synthesized, **how)
+    else:
+        evaluation = evaluate_set(session, results, synthesized, **how)
+    timed = {"seconds": seconds, "peak_memory_mb": _peak_memory_mb()}
+    if len(results) == 1:
+        evaluation = dataclasses.replace(evaluation, **timed)
+    else:
+        evaluation = dataclasses.replace(evaluation, maps={k: dataclasses.replace(e, **timed)
+                                                           for k, e in evaluation.maps.items()})
+    _publish(args, session, results, evaluation)
+
+
+def _finish_tiled(args, session, result, outs: list[Path], directory: Path, missing: np.ndarray | None = None) -> int:
+    """Write a finished grow or fill (a fill passes its `missing` mask), each map of a material to its own
+    output, then evaluate it if asked."""
+    from .metrics import grid_seams
     from .tiling import Canvas, write_output
 
     if not result.complete:
         if not args.quiet:
             print(f"stopped after --max-tiles; the state is in {directory}; run again with --resume to go on")
         return EXIT_OK
-    write_output(Canvas(directory), out)
+    material = session.material
+    for index, (m, out) in enumerate(zip(material.maps, outs)):
+        _prepare_folder(out)
+        write_output(Canvas(directory), out, material, index, args.to_convention)
     shutil.rmtree(directory)
     if not args.quiet:
         h, w = result.pixels.shape[:2]
-        print(f"wrote {out} ({w}x{h}, {len(result.tiles)} tiles); {result.seconds:.1f} s",
+        print(f"wrote {_listed(outs)} ({w}x{h}, {len(result.tiles)} tiles); {result.seconds:.1f} s",
               file=sys.stderr if args.json else sys.stdout)
-    if args.report or args.json:
-        _evaluate_tiled(args, session, out, result, missing)
-    return EXIT_OK
-
-
-def _evaluate_tiled(args, session, out: Path, result, missing: np.ndarray | None) -> None:
-    from .evaluation import evaluate
-    from .metrics import grid_seams
-
-    made = texture.load(out, None)
+    if not (args.report or args.json):
+        return EXIT_OK
+    made = [texture.load(out, None) for out in outs]
     if missing is not None:  # a fill: its seam is the hole's boundary
-        evaluation = evaluate(session, made, synthesized=missing, filled=True)
-    else:
-        synthesized = np.zeros(result.pixels.shape[:2], bool)
-        for x, y, w, h in result.tiles:
-            synthesized[y: y + h, x: x + w] = True
-        x, y, w, h = result.exemplar
-        synthesized[y: y + h, x: x + w] = False
-        seams = grid_seams(result.tiles, result.exemplar, synthesized)
-        evaluation = evaluate(session, made, result.exemplar, synthesized=synthesized, seams=seams,
-                              tiles=list(result.tiles))
-    evaluation = dataclasses.replace(evaluation, seconds=result.seconds, peak_memory_mb=_peak_memory_mb())
-    _publish(args, session, made, evaluation)
+        _evaluate_result(args, session, made, missing, result.seconds, filled=True)
+        return EXIT_OK
+    synthesized = np.zeros(result.pixels.shape[:2], bool)
+    for x, y, w, h in result.tiles:
+        synthesized[y: y + h, x: x + w] = True
+    x, y, w, h = result.exemplar
+    synthesized[y: y + h, x: x + w] = False
+    _evaluate_result(args, session, made, synthesized, result.seconds, region=result.exemplar,
+                     seams=grid_seams(result.tiles, result.exemplar, synthesized), tiles=list(result.tiles))
+    return EXIT_OK
 
 
 def _run_grow(args: argparse.Namespace) -> int:
@@ -362,14 +479,13 @@ def _run_grow(args: argparse.Namespace) -> int:
 
     spec = build_options(GrowSpec, args)
     options = build_options(Options, args)
-    out = _output_path(args, "grown")
-    image = texture.load(args.input, args.max_pixels)
-    _check_outputs(args, out, *spec.size, image.pixels.shape[2], image.pixels.dtype)
-    session = Session(image, options)
-    directory = _state_directory(args, out)
+    material, outs = _inputs(args, "grown")
+    _check_outputs(args, material, outs, *spec.size)
+    session = Session(material, options)
+    directory = _state_directory(args, outs[0])
     with Progress(args.quiet) as progress:
         result = session.grow(spec, directory, args.resume, progress, args.max_tiles)
-    return _finish_tiled(args, session, result, out, directory)
+    return _finish_tiled(args, session, result, outs, directory)
 
 
 def _run_fill(args: argparse.Namespace) -> int:
@@ -377,22 +493,24 @@ def _run_fill(args: argparse.Namespace) -> int:
 
     spec = build_options(FillSpec, args)
     options = build_options(Options, args)
-    out = _output_path(args, "filled")
-    image = texture.load(args.input, args.max_pixels)
-    _check_outputs(args, out, image.width, image.height, image.pixels.shape[2], image.pixels.dtype)
+    image, outs = _inputs(args, "filled")
+    _check_outputs(args, image, outs, image.width, image.height)
+    if args.exemplar and args.input is None:
+        raise InvalidParameter("exemplar: --exemplar takes one image; a material is filled from its own known pixels")
     missing = _missing(args, image, spec)
     if args.exemplar:
-        session = Session(texture.load(args.exemplar, args.max_pixels), options)
+        session = Session(load_map(args.exemplar, build_options(MapSpec, args), args.max_pixels), options)
     else:
         session = Session(image, options, known=~missing)
-    directory = _state_directory(args, out)
+    directory = _state_directory(args, outs[0])
     with Progress(args.quiet) as progress:
         result = session.fill(image, missing, spec, directory, args.resume, progress, args.max_tiles)
-    return _finish_tiled(args, session, result, out, directory, missing)
+    return _finish_tiled(args, session, result, outs, directory, missing)
 
 
-def _missing(args, image: texture.Texture, spec: FillSpec) -> np.ndarray:
-    """The pixels to fill: white in --mask (black with --invert-mask), else the transparent ones."""
+def _missing(args, image: Material, spec: FillSpec) -> np.ndarray:
+    """The pixels to fill: white in --mask (black with --invert-mask), else the transparent ones (of the first
+    map with alpha, for a material)."""
     if args.mask:
         mask = texture.load(args.mask, args.max_pixels)
         if (mask.width, mask.height) != (image.width, image.height):
@@ -400,10 +518,11 @@ def _missing(args, image: texture.Texture, spec: FillSpec) -> np.ndarray:
                                    f"{image.width}x{image.height}")
         white = mask.rgb().mean(0).numpy() >= 0.5
         return ~white if spec.invert_mask else white
-    alpha = image.alpha()
-    if alpha is None:
-        raise InvalidParameter(f"mask: {args.input} has no alpha channel; pass --mask to say what is missing")
-    return alpha < image.opaque  # anything not fully opaque: feathered hole edges are missing too
+    with_alpha = [m.texture for m in image.maps if m.texture.has_alpha]
+    if not with_alpha:
+        raise InvalidParameter(f"mask: {args.input or 'no map'} has no alpha channel; pass --mask to say what "
+                               "is missing")
+    return with_alpha[0].alpha() < with_alpha[0].opaque  # not fully opaque: feathered hole edges are missing too
 
 
 def build_parser() -> Parser:
@@ -437,8 +556,14 @@ def build_parser() -> Parser:
     evaluate = commands.add_parser("evaluate", help="score a result against its exemplar",
                                    description="Score the synthesized part of a result against the exemplar, "
                                                "and every seam between old and new pixels (docs/evaluate.md).")
-    evaluate.add_argument("input", help="the result to score")
-    evaluate.add_argument("--exemplar", required=True, help=f"the original texture (file or {EXAMPLES_HELP})")
+    evaluate.add_argument("input", nargs="?", help="the result to score")
+    evaluate.add_argument("--material", metavar="DIR_OR_PREFIX", help="a material result: its maps, by name")
+    evaluate.add_argument("--maps", nargs="+", metavar="KIND=FILE", help="a material result: its maps, named")
+    evaluate.add_argument("--exemplar", required=True,
+                          help=f"the original texture (file or {EXAMPLES_HELP}); for a material, its folder or "
+                               "prefix")
+    evaluate.add_argument("-o", "--output", help=argparse.SUPPRESS)
+    add_fields(evaluate, MapSpec, only=("map", "normal_convention"))
     evaluate.add_argument("--region", type=_region, metavar="X,Y,W,H",
                           help="where the exemplar sits in the result (default: found by exact match)")
     evaluate.add_argument("--tile", type=_dimensions("tile"), metavar="WxH",

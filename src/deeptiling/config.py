@@ -12,6 +12,8 @@ INITS = ("seam", "noise")
 OPTIMIZERS = ("lbfgs", "adam")
 DEVICES = ("auto", "cpu", "cuda", "mps")
 PRECISIONS = ("auto", "fp32", "bf16")
+MAP_KINDS = ("color", "normal", "height", "roughness", "metalness", "ao", "specular", "mask")
+CONVENTIONS = ("gl", "dx")
 
 
 # Where the exemplar sits in a grown output, as fractions of the free space left of and above it.
@@ -208,3 +210,26 @@ class FillSpec:
     def __post_init__(self):
         if self.tile is not None:
             object.__setattr__(self, "tile", _check_tile(self.tile))
+
+
+@dataclass(frozen=True)
+class MapSpec:
+    """What an input map is, and how its values are read and written."""
+
+    # None: the kind the file name's suffix names (`_Color`, `_NormalGL`, `_Roughness`...), else color.
+    map: str | None = option(None, "what the input is (default: from the file name's suffix, else color)",
+                             MAP_KINDS)
+    # OpenGL normal maps have green pointing up, DirectX ones down. None: from the name (`_NormalDX`), else gl.
+    normal_convention: str | None = option(
+        None, "a normal map's convention, gl (green up) or dx (green down) (default: from the name, else gl)",
+        CONVENTIONS)
+    # None: each normal map is written in the convention it was read in.
+    to_convention: str | None = option(None, "write normal maps in this convention (the green channel flips)",
+                                       CONVENTIONS)
+
+    def __post_init__(self):
+        if self.map is not None:
+            _check_choice("map", self.map, MAP_KINDS)
+        for name in ("normal_convention", "to_convention"):
+            if getattr(self, name) is not None:
+                _check_choice(name.replace("_", "-"), getattr(self, name), CONVENTIONS)

@@ -13,7 +13,7 @@ from torch import Tensor
 from .errors import DeeptilingError, invalid
 from .layouts import Box
 from .metrics import (SWD_LAYERS, Seam, band_offsets, boundary_band, box_seams, copy_between_tiles, copy_fraction,
-                      find_exemplar,
+                      find_exemplar, fit_height_strength, map_correlation, normal_angle,
                       lbp_distance, seam_band, seam_baseline, sliced_wasserstein, unit_directions)
 from .session import Session
 from .statistics import layer_position_weights
@@ -138,9 +138,10 @@ def evaluate(session: Session, result: Texture, region: Box | None = None, synth
     ex_rgb = session.exemplar
     seam_list = seams if seams is not None else box_seams(box, valid)
     scores, profiles = [], {}
+    normals = session.material.maps[0].kind == "normal"  # scored by the angle between neighbours
     for seam in seam_list:
         offsets = band_offsets(seam, synthesized)
-        band = seam_band(rgb, seam, seam_baseline(ex_rgb, seam.orientation), offsets)
+        band = seam_band(rgb, seam, seam_baseline(ex_rgb, seam.orientation, normals), offsets, normals)
         means = band.mean(1)
         profiles[seam.name] = band[int(means.argmax())]  # the worst pair, along the seam
         scores.append(SeamScore(seam.name, seam.orientation, seam.at, seam.start, seam.end, float(means.max()),
@@ -154,7 +155,7 @@ def evaluate(session: Session, result: Texture, region: Box | None = None, synth
 def _evaluate_fill(session: Session, result: Texture, synthesized: np.ndarray) -> Evaluation:
     rgb, ex_rgb = result.rgb(), session.exemplar
     valid = np.ones(synthesized.shape, bool)
-    band = boundary_band(rgb, synthesized, valid, ex_rgb)
+    band = boundary_band(rgb, synthesized, valid, ex_rgb, session.material.maps[0].kind == "normal")
     offsets = tuple(k for k, rows in enumerate(band) if len(rows))
     means = [float(band[k][:, 2].mean()) for k in offsets]
     worst = offsets[int(np.argmax(means))]
@@ -193,3 +194,51 @@ def swd(session: Session, rgb: Tensor, mask: Tensor) -> float:
                                   f"{layer} ({session.encoder.stride(layer)} px cells)")
         distances.append(sliced_wasserstein(a, b, unit_directions(a.shape[1])))
     return float(np.mean(distances))
+
+
+@dataclass(frozen=True)
+class SetEvaluation:
+    """A material's evaluation: every map against its own exemplar map, and how the maps agree."""
+
+    maps: dict[str, Evaluation]  # kind -> that map alone, scored as `evaluate` scores a texture
+    # "a/b" -> (exemplar, result): the correlation of two maps' values (`map_correlation`), normal maps left out.
+    correlations: dict[str, tuple[float, float]]
+    # (exemplar, result): mean angle in degrees between the normal map and the normals of the height map
+    # (`normal_angle`, strength fitted on the exemplar); None without both maps.
+    normal_angle: tuple[float, float] | None
+
+    def to_json(self) -> str:
+        data = {
+            "version": JSON_VERSION,
+            "maps": {kind: json.loads(e.to_json()) for kind, e in self.maps.items()},
+            "consistency": {"correlations": {k: {"exemplar": a, "result": b} for k, (a, b) in self.correlations.items()},
+                            "normal_angle": None if self.normal_angle is None else
+                            {"exemplar": self.normal_angle[0], "result": self.normal_angle[1]}},
+        }
+        return json.dumps(_finite(data), indent=2, sort_keys=True)
+
+
+def evaluate_set(session: Session, results: list[Texture], synthesized: np.ndarray, **how) -> SetEvaluation:
+    """Score each map of a material result (`results`, in the session's map order) as `evaluate` does, each
+    against its own exemplar map (`how`: evaluate's region, seams, filled, tiles), and the maps' agreement in
+    the `synthesized` pixels against the exemplar's."""
+    maps = {}
+    for m, result in zip(session.material.maps, results):
+        alone = Session(m, session.options, encoder=session.encoder,
+                        known=None if session.known is None else session.known.numpy())
+        maps[m.kind] = evaluate(alone, result, synthesized=synthesized, **how)
+    kinds = [m.kind for m in session.material.maps]
+    rgb = torch.cat([r.rgb() for r in results])
+    ex = session.exemplar
+    inside = torch.from_numpy(synthesized)
+    everywhere = torch.ones(ex.shape[1:], dtype=torch.bool) if session.known is None else session.known
+    part = {k: slice(3 * i, 3 * i + 3) for i, k in enumerate(kinds)}
+    correlations = {f"{a}/{b}": (map_correlation(ex[part[a]], ex[part[b]], everywhere),
+                                 map_correlation(rgb[part[a]], rgb[part[b]], inside))
+                    for i, a in enumerate(kinds) for b in kinds[i + 1:] if "normal" not in (a, b)}
+    angle = None
+    if "normal" in part and "height" in part:
+        strength = fit_height_strength(ex[part["normal"]], ex[part["height"]])
+        angle = (normal_angle(ex[part["normal"]], ex[part["height"]], everywhere, strength),
+                 normal_angle(rgb[part["normal"]], rgb[part["height"]], inside, strength))
+    return SetEvaluation(maps, correlations, angle)

@@ -18,11 +18,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from .config import CONVENTIONS, MAP_KINDS as KINDS, MapSpec
 from .errors import DeeptilingError, invalid
-from .texture import Texture, compose
-
-KINDS = ("color", "normal", "height", "roughness", "metalness", "ao", "specular", "mask")
-CONVENTIONS = ("gl", "dx")
+from .formats import DEFAULT_MAX_PIXELS
+from .texture import Texture, compose, load
 # File-name suffixes (the last _ or - separated word, any case) that name a map's kind, as texture libraries
 # (ambientCG, Poly Haven, Substance exports, Quixel) spell them.
 SUFFIXES = {
@@ -224,3 +223,48 @@ def as_material(exemplar) -> Material:
         return Material((exemplar,))
     texture = exemplar if isinstance(exemplar, Texture) else from_array(exemplar)
     return Material((Map("color", texture),))
+
+
+def load_map(path: str | os.PathLike, spec: MapSpec = MapSpec(), max_pixels: int | None = DEFAULT_MAX_PIXELS,
+             kind: str | None = None) -> Map:
+    """One map from a file: its kind is `kind`, else `spec.map`, else what its name says, else color."""
+    kind = kind or spec.map or kind_from_name(path) or "color"
+    convention = spec.normal_convention or convention_from_name(path) or "gl"
+    return make_map(load(path, max_pixels), kind, convention, Path(str(path)).name)
+
+
+def find_maps(source: str | os.PathLike) -> dict[str, Path]:
+    """The maps of one material, keyed by kind: the image files in a directory `source`, or those whose name
+    starts with `source` (a prefix such as `textures/Bricks`), whose suffix names a kind."""
+    source = Path(source)
+    candidates = sorted(source.iterdir()) if source.is_dir() else sorted(source.parent.glob(f"{source.name}*"))
+    found: dict[str, Path] = {}
+    for path in candidates:
+        kind = kind_from_name(path) if path.is_file() else None
+        if kind is None:
+            continue
+        if kind in found:
+            raise DeeptilingError(f"material: {found[kind].name} and {path.name} are both {kind} maps; name the maps "
+                                  "with --maps")
+        found[kind] = path
+    if not found:
+        raise DeeptilingError(f"material: no map found at {source} (files named like NAME_Color.png, "
+                              "NAME_NormalGL.png, NAME_Roughness.png); name them with --maps")
+    return found
+
+
+def load_material(paths: dict[str, str | os.PathLike], spec: MapSpec = MapSpec(),
+                  max_pixels: int | None = DEFAULT_MAX_PIXELS) -> Material:
+    """A material from `paths` (kind -> file), in the order of KINDS."""
+    for kind in paths:
+        if kind not in KINDS:
+            raise invalid("maps", kind, f"kinds from {', '.join(KINDS)}")
+    order = sorted(paths, key=KINDS.index)
+    return Material(tuple(load_map(paths[k], spec, max_pixels, kind=k) for k in order))
+
+
+def to_convention(pixels: np.ndarray, map_: Map, convention: str | None) -> np.ndarray:
+    """A map's output pixels in `convention` (None: as read); only normal maps change."""
+    if map_.kind != "normal" or convention is None or convention == map_.convention:
+        return pixels
+    return flip_green(pixels, map_.texture)

@@ -10,6 +10,7 @@ from scipy import ndimage
 from torch import Tensor
 
 from .errors import DeeptilingError
+from .material import decode_normals, normals_from_height, unit_normals
 
 SWD_LAYERS = ("relu1_1", "relu2_1", "relu3_1", "relu4_1")
 LBP_SETTINGS = ((8, 1), (16, 2))
@@ -64,11 +65,14 @@ def box_seams(box: tuple[int, int, int, int], valid: np.ndarray) -> list[Seam]:
     return seams
 
 
-def _pair_differences(rgb: Tensor, orientation: str) -> Tensor:
-    """Mean absolute colour difference of every pair of neighbouring columns (vertical) or rows, per pixel."""
-    if orientation == "vertical":
-        return (rgb[:, :, 1:] - rgb[:, :, :-1]).abs().mean(0)  # (H, W-1): pair (x-1, x) at index x-1
-    return (rgb[:, 1:] - rgb[:, :-1]).abs().mean(0)  # (H-1, W)
+def _pair_differences(rgb: Tensor, orientation: str, normals: bool = False) -> Tensor:
+    """Mean absolute colour difference of every pair of neighbouring columns (vertical) or rows, per pixel;
+    for a normal map (`normals`), the angle between the two pixels' unit normals, in radians."""
+    a, b = (rgb[:, :, 1:], rgb[:, :, :-1]) if orientation == "vertical" else (rgb[:, 1:], rgb[:, :-1])
+    if normals:
+        cos = (unit_normals(decode_normals(a)) * unit_normals(decode_normals(b))).sum(0)
+        return torch.arccos(cos.clamp(-1, 1))
+    return (a - b).abs().mean(0)  # vertical: (H, W-1), pair (x-1, x) at index x-1; horizontal: (H-1, W)
 
 
 # A seam is scored over a band: the pair of neighbouring columns (rows) that meet at it and the next
@@ -89,18 +93,18 @@ def band_offsets(seam: Seam, synthesized: np.ndarray) -> tuple[int, ...]:
                                and (along[seam.at - 1 + k].any() or along[seam.at + k].any())))
 
 
-def seam_band(rgb: Tensor, seam: Seam, baseline: float, offsets: tuple[int, ...]) -> Tensor:
-    """(len(offsets), seam length): |difference| of each pair of the band per pixel along the seam, over
-    `baseline`."""
-    d = _pair_differences(rgb, seam.orientation)
+def seam_band(rgb: Tensor, seam: Seam, baseline: float, offsets: tuple[int, ...], normals: bool = False) -> Tensor:
+    """(len(offsets), seam length): |difference| of each pair of the band per pixel along the seam (the angle,
+    for `normals`), over `baseline`."""
+    d = _pair_differences(rgb, seam.orientation, normals)
     lines = [d[seam.start: seam.end, seam.at - 1 + k] if seam.orientation == "vertical" else
              d[seam.at - 1 + k, seam.start: seam.end] for k in offsets]
     return torch.stack(lines) / baseline
 
 
-def seam_baseline(exemplar: Tensor, orientation: str) -> float:
+def seam_baseline(exemplar: Tensor, orientation: str, normals: bool = False) -> float:
     """The exemplar's own mean difference between neighbouring columns (vertical) or rows (horizontal)."""
-    return float(_pair_differences(exemplar, orientation).mean())
+    return float(_pair_differences(exemplar, orientation, normals).mean())
 
 
 def seam_score(rgb: Tensor, seam: Seam, exemplar: Tensor, synthesized: np.ndarray) -> float:
@@ -246,7 +250,8 @@ def grid_seams(tiles, exemplar_box, synthesized: np.ndarray) -> list[Seam]:
     return seams
 
 
-def boundary_band(rgb: Tensor, synthesized: np.ndarray, valid: np.ndarray, exemplar: Tensor) -> list[Tensor]:
+def boundary_band(rgb: Tensor, synthesized: np.ndarray, valid: np.ndarray, exemplar: Tensor,
+                  normals: bool = False) -> list[Tensor]:
     """For a ragged boundary (a filled hole), the band of `seam_band`: for each offset k < SEAM_BAND, every pair
     of 4-neighbours that crosses from distance k to k + 1 of the known pixels (0: a known pixel and a filled
     one), as rows (x, y, ratio) at the pair's nearer pixel; ratio = the pair's mean absolute colour difference
@@ -259,7 +264,7 @@ def boundary_band(rgb: Tensor, synthesized: np.ndarray, valid: np.ndarray, exemp
     distance = np.where(valid, distance, -1)
     bands = [[] for _ in range(SEAM_BAND)]
     for orientation in ("vertical", "horizontal"):
-        d = _pair_differences(rgb, orientation).numpy() / seam_baseline(exemplar, orientation)
+        d = _pair_differences(rgb, orientation, normals).numpy() / seam_baseline(exemplar, orientation, normals)
         a, b = (distance[:, :-1], distance[:, 1:]) if orientation == "vertical" else (distance[:-1], distance[1:])
         near = np.minimum(a, b)
         crossing = (np.abs(a - b) == 1) & (near >= 0) & (near < SEAM_BAND)
@@ -271,3 +276,33 @@ def boundary_band(rgb: Tensor, synthesized: np.ndarray, valid: np.ndarray, exemp
             at = near[ys, xs] == k
             bands[k].append(np.stack([px[at], py[at], d[ys[at], xs[at]]], axis=1))
     return [torch.from_numpy(np.concatenate(rows).astype(np.float32)) for rows in bands]
+
+
+# Consistency of a material's maps with each other (docs/evaluate.md).
+
+def map_correlation(a: Tensor, b: Tensor, mask: Tensor) -> float:
+    """Pearson correlation, over the `mask` (H, W) pixels, of two maps' channel means (3, H, W each): how
+    one map's values follow the other's (an albedo's brightness and the height, say)."""
+    x, y = a.mean(0)[mask].double(), b.mean(0)[mask].double()
+    x, y = x - x.mean(), y - y.mean()
+    denominator = float(x.norm() * y.norm())
+    return float((x * y).sum()) / denominator if denominator > 0 else float("nan")
+
+
+# Strengths tried when fitting how a height map's slopes became its normal map (n ~ (-s dh/dx, s dh/dy, 1)).
+HEIGHT_STRENGTHS = tuple(float(v) for v in np.geomspace(0.25, 256, 41))
+
+
+def normal_angle(normal_rgb: Tensor, height_rgb: Tensor, mask: Tensor, strength: float) -> float:
+    """Mean angle, in degrees, over the `mask` pixels, between a normal map and the normals computed from a
+    height map with `strength` (`normals_from_height`)."""
+    given = unit_normals(decode_normals(normal_rgb))
+    derived = normals_from_height(height_rgb.mean(0), strength)
+    cos = (given * derived).sum(0).clamp(-1, 1)
+    return float(torch.rad2deg(torch.arccos(cos))[mask].mean())
+
+
+def fit_height_strength(normal_rgb: Tensor, height_rgb: Tensor) -> float:
+    """The strength (of HEIGHT_STRENGTHS) with which the exemplar's height best explains its normal map."""
+    everywhere = torch.ones(normal_rgb.shape[1:], dtype=torch.bool)
+    return min(HEIGHT_STRENGTHS, key=lambda s: normal_angle(normal_rgb, height_rgb, everywhere, s))

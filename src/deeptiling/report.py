@@ -131,3 +131,16 @@ def _side_by_side(result: Tensor, exemplar: Tensor, synthesized: np.ndarray, sca
     out.paste(left, (0, 0))
     out.paste(right, (left.width + MARGIN, 0))
     return out
+
+
+def stacked(images: list[Image.Image]) -> Image.Image:
+    """Pictures one above the other (a material's maps), on white."""
+    if len(images) == 1:
+        return images[0]
+    out = Image.new("RGB", (max(i.width for i in images), sum(i.height for i in images) + MARGIN * (len(images) - 1)),
+                    "white")
+    y = 0
+    for image in images:
+        out.paste(image, (0, y))
+        y += image.height + MARGIN
+    return out

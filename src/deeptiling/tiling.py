@@ -26,7 +26,7 @@ from .events import Callback, TileFinished, TileStarted
 from .layouts import Box
 from .synthesis import Layout
 from .formats import TIFF_SUFFIXES, TIFF_TILE, check_output, save, save_tiff
-from .material import Material
+from .material import Material, to_convention
 
 # Context around each tile. pool4's receptive field is 124 px; 128 covers it and keeps windows aligned to
 # pool4's 16 px cells.
@@ -276,12 +276,23 @@ def run_tiles(session, canvas: Canvas, tiles: list[Box], state: State, directory
     return stop == len(tiles)
 
 
-def write_output(canvas: Canvas, path: Path) -> None:
-    """Write the canvas atomically: a TIFF streamed band by band, any other format from memory."""
-    height, width, channels = canvas.shape
-    dtype = np.load(canvas.pixels_path, mmap_mode="r").dtype
+def write_output(canvas: Canvas, path: Path, material: Material | None = None, index: int = 0,
+                 convention: str | None = None) -> None:
+    """Write the canvas atomically, a TIFF streamed band by band, any other format from memory. With a
+    `material`, write its map `index` alone, in its own type, in normal `convention` (None: as read)."""
+    def bands():
+        for band in canvas.rows(TIFF_TILE):
+            if material is None:
+                yield band
+            else:
+                m = material.maps[index]
+                yield to_convention(material.split(band)[index], m, convention)
+
+    height, width = canvas.shape[:2]
+    first = next(bands())
+    shape, dtype = (height, width, first.shape[2]), first.dtype
     if path.suffix.lower() in TIFF_SUFFIXES:
-        save_tiff(canvas.rows(TIFF_TILE), canvas.shape, dtype, path)
+        save_tiff(bands(), shape, dtype, path)
         return
-    check_output(path, width, height, channels, dtype)
-    save(np.concatenate(list(canvas.rows(TIFF_TILE))), path)
+    check_output(path, width, height, shape[2], dtype)
+    save(np.concatenate(list(bands())), path)
