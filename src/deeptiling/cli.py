@@ -13,7 +13,7 @@ import numpy as np
 from tqdm import tqdm
 
 from . import formats, texture
-from .config import ExtendSpec, FillSpec, GrowSpec, MapSpec, Options
+from .config import ExtendSpec, FillSpec, GrowSpec, MapSpec, Options, TileableSpec, WangSpec
 from .errors import DeeptilingError, InvalidParameter
 from .events import Event, StageStarted, Step, TileFinished, TileStarted
 from .material import Material, find_maps, load_map, load_material, to_convention
@@ -277,6 +277,100 @@ def _run_extend(args: argparse.Namespace) -> int:
     if args.report or args.json:
         made = [texture.from_array(p) for p in result.maps or (result.pixels,)]
         _evaluate_result(args, session, made, result.synthesized, result.seconds, region=result.original)
+    return EXIT_OK
+
+
+def _run_tileable(args: argparse.Namespace) -> int:
+    from .metrics import wrap_seams
+    from .session import Session
+
+    spec = build_options(TileableSpec, args)
+    options = build_options(Options, args)
+    material, outs = _inputs(args, "tileable")
+    width, height = spec.size or (material.width, material.height)
+    _check_outputs(args, material, outs, width, height)
+    session = Session(material, options)
+    with Progress(args.quiet) as progress:
+        result = session.tileable(spec, progress)
+    for m, pixels, out in zip(material.maps, result.maps or (result.pixels,), outs):
+        _prepare_folder(out)
+        formats.save(to_convention(pixels, m, args.to_convention), out)
+    if not args.quiet:
+        print(f"wrote {_listed(outs)} ({width}x{height}, tiles with itself); loss {result.loss:.3e}; "
+              f"{result.seconds:.1f} s", file=sys.stderr if args.json else sys.stdout)
+    if args.report or args.json:  # scored as four copies, 2 x 2: the seams are where the copies meet
+        made = [texture.from_array(np.tile(p, (2, 2, 1))) for p in result.maps or (result.pixels,)]
+        _evaluate_result(args, session, made, np.tile(result.synthesized, (2, 2)), result.seconds,
+                         region=result.original, seams=wrap_seams(width, height))
+    return EXIT_OK
+
+
+def _run_wang(args: argparse.Namespace) -> int:
+    import json
+
+    from .metrics import grid_seams
+    from .session import Session
+    from .wang import assemble, atlas_place, check_layout, random_layout
+
+    spec = build_options(WangSpec, args)
+    options = build_options(Options, args)
+    material, _ = _inputs(args, "wang")
+    folder = Path(args.output) if args.output else _output_path(args, "wang").with_suffix("")
+    tw, th = spec.tile or (material.width, material.height)
+    n = spec.colors
+    columns, rows = args.layout or (4, 4)
+    sources = [Path(str(args.input))] if args.input else [Path(m.name) for m in material.maps]
+    suffix = [s.suffix if s.suffix else ".png" for s in sources]
+    where = [folder] if len(material.maps) == 1 else [folder / Path(m.name).stem for m in material.maps]
+    if folder.exists() and not folder.is_dir():
+        raise InvalidParameter(f"output: {folder} is a file; wang writes a folder of tiles")
+    for place, ext, m in zip(where, suffix, material.maps):  # the largest images: the atlas and the layout
+        probe = place if place.exists() else folder.parent if not folder.exists() else folder
+        side = max(n * n * tw, columns * tw), max(n * n * th, rows * th)
+        lost = formats.check_output(probe / f"atlas{ext}", *side, m.texture.pixels.shape[2], m.texture.pixels.dtype)
+        if lost:
+            print(f"deeptiling: warning: {lost}", file=sys.stderr)
+    _check_report(args)
+    session = Session(material, options)
+    state = args.state = Path(args.state) if args.state else folder / ".deeptiling"
+    with Progress(args.quiet) as progress:
+        result = session.wang(spec, state, args.resume, progress)
+    layout = random_layout(n, columns, rows, options.seed)
+    assert check_layout(layout, n)
+    names = ["tile_" + "".join(map(str, c)) for c in result.colours]
+    for index, (m, place, ext) in enumerate(zip(material.maps, where, suffix)):
+        place.mkdir(parents=True, exist_ok=True)
+        tiles = [material.split(t)[index] for t in result.tiles]
+        tiles = [to_convention(t, m, args.to_convention) for t in tiles]
+        for name, tile in zip(names, tiles):
+            formats.save(tile, place / f"{name}{ext}")
+        per_row = n * n
+        atlas = assemble(tiles, np.arange(len(tiles)).reshape(-1, per_row))
+        formats.save(atlas, place / f"atlas{ext}")
+        if args.layout:
+            formats.save(assemble(tiles, layout), place / f"layout{ext}")
+    description = {
+        "colors": n, "tile": [tw, th], "border": result.border, "edges": "north, south: horizontal colours; "
+        "east, west: vertical colours; touching edges must have the same colour",
+        "tiles": [{"name": name, **dict(zip(("north", "east", "south", "west"), c)),
+                   "atlas": [atlas_place(i, n)[0] * tw, atlas_place(i, n)[1] * th]}
+                  for i, (name, c) in enumerate(zip(names, result.colours))],
+        "layout": layout.tolist() if args.layout else None,
+    }
+    (folder / "tiles.json").write_text(json.dumps(description, indent=1))
+    shutil.rmtree(state, ignore_errors=True)
+    if not args.quiet:
+        print(f"wrote {len(names)} tiles, an atlas and tiles.json to {folder}; {result.seconds:.1f} s",
+              file=sys.stderr if args.json else sys.stdout)
+    if args.report or args.json:  # the layout, scored at every join; copies between the tiles' own interiors
+        made = [texture.from_array(assemble([material.split(t)[i] for t in result.tiles], layout))
+                for i in range(len(material.maps))]
+        cells = [(c * tw, r * th, tw, th) for r in range(rows) for c in range(columns)]
+        b = result.border
+        interiors = [(x + b, y + b, w - 2 * b, h - 2 * b) for x, y, w, h in cells]
+        everything = np.ones((rows * th, columns * tw), bool)
+        _evaluate_result(args, session, made, everything, result.seconds,
+                         seams=grid_seams(cells, None, everything), tiles=interiors)
     return EXIT_OK
 
 
@@ -552,6 +646,26 @@ def build_parser() -> Parser:
     add_fields(fill, FillSpec)
     _tiled_flags(fill)
     fill.set_defaults(run=_run_fill)
+
+    tileable = commands.add_parser("tileable", help="make the texture tile with itself, seamlessly",
+                                   description="Re-synthesize bands along the edges where copies of the texture "
+                                               "meet, on a torus, so that it tiles seamlessly; with --size, grow a "
+                                               "periodic texture of that size around it (docs/tileable.md).")
+    _common(tileable)
+    add_fields(tileable, TileableSpec)
+    tileable.set_defaults(run=_run_tileable)
+
+    wang = commands.add_parser("wang", help="make a complete Wang tile set",
+                               description="Make a complete Wang tile set (Cohen et al. 2003): colors^4 tiles whose "
+                                           "edges join seamlessly wherever their colours match, an atlas and "
+                                           "tiles.json (docs/tileable.md).")
+    _common(wang)
+    add_fields(wang, WangSpec)
+    wang.add_argument("--layout", type=_dimensions("layout"), metavar="COLUMNSxROWS",
+                      help="also write a random valid arrangement of that many tiles (seeded by --seed)")
+    wang.add_argument("--resume", action="store_true", help="continue the unfinished run in --state")
+    wang.add_argument("--state", metavar="DIR", help="where finished pieces are kept (default: OUTPUT/.deeptiling)")
+    wang.set_defaults(run=_run_wang)
 
     evaluate = commands.add_parser("evaluate", help="score a result against its exemplar",
                                    description="Score the synthesized part of a result against the exemplar, "

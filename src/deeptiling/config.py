@@ -213,6 +213,44 @@ class FillSpec:
 
 
 @dataclass(frozen=True)
+class TileableSpec:
+    """A texture that tiles with itself: the input with bands across its wrap seams made anew, or a periodic
+    texture of another size grown around it."""
+
+    # The centre part of the input that is kept, as a fraction of its width and height; the rest, bands along
+    # the edges where copies of the output meet, is synthesized on a torus. 0: all of it is new.
+    keep: float = option(0.75, "fraction of the input's width and height kept, at its centre (0..1)")
+    size: tuple[int, int] | None = option(None, "output size, at least the input's (default: the input's size)",
+                                          metavar="WxH")
+
+    def __post_init__(self):
+        if isinstance(self.keep, bool) or not isinstance(self.keep, (int, float)) or not 0 <= self.keep < 1:
+            raise invalid("keep", self.keep, "a fraction from 0 to below 1 (1 would keep everything, nothing "
+                                             "would tile)")
+        if self.size is not None:
+            object.__setattr__(self, "size", check_pair("size", self.size, "WIDTHxHEIGHT, positive integers"))
+
+
+@dataclass(frozen=True)
+class WangSpec:
+    """A complete Wang tile set: its edge colours and tile size."""
+
+    # C colours on horizontal edges and C on vertical ones: C^4 tiles (16 for 2, 81 for 3, 256 for 4).
+    colors: int = option(2, "edge colours per direction (2..4): colors^4 tiles")
+    tile: tuple[int, int] | None = option(None, "tile size, width x height, at least 64x64 (default: the input's)",
+                                          metavar="WxH")
+
+    def __post_init__(self):
+        if isinstance(self.colors, bool) or not isinstance(self.colors, int) or not 2 <= self.colors <= 4:
+            raise invalid("colors", self.colors, "an integer from 2 to 4")
+        if self.tile is not None:
+            tile = check_pair("tile", self.tile, "WIDTHxHEIGHT, positive integers")
+            if min(tile) < 64:
+                raise invalid("tile", tile, "at least 64x64 pixels")
+            object.__setattr__(self, "tile", tile)
+
+
+@dataclass(frozen=True)
 class MapSpec:
     """What an input map is, and how its values are read and written."""
 

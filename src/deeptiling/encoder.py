@@ -92,11 +92,12 @@ class Encoder(nn.Module):
             total += channels * (height // stride) * (width // stride)
         return total
 
-    def forward(self, image: Tensor, layers: tuple[str, ...]) -> dict[str, Tensor]:
+    def forward(self, image: Tensor, layers: tuple[str, ...], wrap: bool = False) -> dict[str, Tensor]:
         """Features of `image` (N, 3K, H, W, RGB in [0, 1]) at each named layer, in the weights' dtype.
 
         With K > 1 (a material: K maps' RGB in turn) every map goes through the network on its own and their
-        features are concatenated along the channels, map by map: (N, K * C, h, w).
+        features are concatenated along the channels, map by map: (N, K * C, h, w). With `wrap` the image is
+        a torus: the convolutions pad circularly, so a position at the right edge sees the left edge.
         """
         unknown = set(layers) - set(self.names)
         if unknown:
@@ -109,7 +110,7 @@ class Encoder(nn.Module):
         out: dict[str, Tensor] = {}
         for name in self.names[: last + 1]:
             if name.startswith("conv"):
-                x = self.convs[name](F.pad(x, (1, 1, 1, 1), mode=self.pad_mode))
+                x = self.convs[name](F.pad(x, (1, 1, 1, 1), mode="circular" if wrap else self.pad_mode))
             elif name.startswith("relu"):
                 x = F.relu(x)
             else:

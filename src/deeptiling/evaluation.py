@@ -121,15 +121,16 @@ def evaluate(session: Session, result: Texture, region: Box | None = None, synth
     if result.colour_channels != exemplar.colour_channels:
         raise DeeptilingError(f"exemplar: has {exemplar.colour_channels} colour channels, the result "
                               f"{result.colour_channels}; they must be the same kind of image")
-    if region is None:
-        box = find_exemplar(result.pixels[..., : result.colour_channels],
-                            exemplar.pixels[..., : exemplar.colour_channels])
-    else:
-        box = check_region(region, result, exemplar)
-    x, y, w, h = box
     alpha = result.alpha()
     valid = np.ones((result.height, result.width), bool) if alpha is None else alpha > 0
+    if region is None and seams is not None and synthesized is not None:
+        box = None  # wholly synthesized (a Wang layout): no exemplar inside
+    else:
+        box = find_exemplar(result.pixels[..., : result.colour_channels],
+                            exemplar.pixels[..., : exemplar.colour_channels]) if region is None else \
+            check_region(region, result, exemplar)
     if synthesized is None:
+        x, y, w, h = box
         synthesized = valid.copy()
         synthesized[y: y + h, x: x + w] = False
     if not synthesized.any():

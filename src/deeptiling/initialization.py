@@ -26,13 +26,19 @@ def noise_init(canvas: Tensor, known: Tensor, generator: torch.Generator) -> Ten
     return torch.where(known, canvas, noise)
 
 
-def mirror_about_known(canvas: Tensor, known: Tensor) -> tuple[Tensor, Tensor]:
+def mirror_about_known(canvas: Tensor, known: Tensor, wrap: bool = False) -> tuple[Tensor, Tensor]:
     """Mirror of the known pixels across their boundary, and each unknown pixel's distance j from it.
 
     For an unknown pixel p whose nearest known pixel is q at distance d, the mirror takes the (filled) value at
     q - (p - q)(d - 1)/d and j = d - 1. For a straight seam this is the paper's Original(i, width - 1 - j), the
     mirror about the seam (its `width-j-i` is a typo), with j = 0 next to the seam. Any hole shape works.
+    With `wrap` (a torus) distances and mirrors reach across the edges: the canvas is tiled 3x3 and the
+    middle copy's mirror kept.
     """
+    if wrap:
+        h, w = known.shape
+        mirrored, j = mirror_about_known(canvas.repeat(1, 3, 3), known.repeat(3, 3))
+        return mirrored[:, h: 2 * h, w: 2 * w], j[h: 2 * h, w: 2 * w]
     unknown = (~known).numpy()
     d, (qy, qx) = ndimage.distance_transform_edt(unknown, return_indices=True)
     h, w = unknown.shape
@@ -46,12 +52,12 @@ def mirror_about_known(canvas: Tensor, known: Tensor) -> tuple[Tensor, Tensor]:
     return mirrored, torch.from_numpy(np.maximum(d - 1, 0)).float()
 
 
-def seam_init(canvas: Tensor, known: Tensor, alpha: float, generator: torch.Generator) -> Tensor:
+def seam_init(canvas: Tensor, known: Tensor, alpha: float, generator: torch.Generator, wrap: bool = False) -> Tensor:
     """Eq. (3): w1 * mirror(original) + w2 * random colour in the unknown pixels; known pixels unchanged.
     With no known pixel there is nothing to mirror: white noise, the paper's other init."""
     if not known.any():
         return noise_init(canvas, known, generator)
-    mirrored, j = mirror_about_known(canvas, known)
+    mirrored, j = mirror_about_known(canvas, known, wrap)
     w1 = seam_weight(j, alpha)
     noise = torch.rand(canvas.shape, generator=generator)
     return torch.where(known, canvas, w1 * mirrored + (1 - w1) * noise)

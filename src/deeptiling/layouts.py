@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .config import ExtendSpec
+from .config import ExtendSpec, TileableSpec
 from .synthesis import Layout
 
 Box = tuple[int, int, int, int]  # (x, y, width, height)
@@ -53,3 +53,20 @@ def extend_layout(original: Tensor, spec: ExtendSpec) -> Placement:
     synth = torch.zeros_like(known)
     synth[ty: ty + th, tx: tx + tw] = True
     return Placement(Layout(canvas, known, synth), (ox, oy, w, h), (tx, ty, tw, th), w if horizontal else h)
+
+
+def tileable_layout(original: Tensor, spec: TileableSpec) -> Placement:
+    """A torus of `spec.size` (default: the original's) with `original` (C, h, w) at its centre, of which the
+    centre `spec.keep` of each side is known; everything else is synthesized, so copies of the result placed
+    side by side join at every edge. `Placement.original` is where the original sits, `tile` the canvas."""
+    channels, h, w = original.shape
+    width, height = spec.size or (w, h)
+    x, y = (width - w) // 2, (height - h) // 2
+    kw, kh = round(w * spec.keep), round(h * spec.keep)
+    kx, ky = x + (w - kw) // 2, y + (h - kh) // 2
+    canvas = torch.zeros(channels, height, width)
+    canvas[:, y: y + h, x: x + w] = original
+    known = torch.zeros(height, width, dtype=torch.bool)
+    known[ky: ky + kh, kx: kx + kw] = True
+    return Placement(Layout(canvas, known, ~known, wrap=True), (x, y, w, h), (0, 0, width, height),
+                     max(1, min(kw, kh) or min(w, h)))

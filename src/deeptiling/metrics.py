@@ -235,6 +235,12 @@ def _nearest_rms(query: Tensor, reference: Tensor) -> Tensor:
     return best.clamp_min(0).div(query.shape[1]).sqrt()
 
 
+def wrap_seams(width: int, height: int) -> list[Seam]:
+    """The seams where four copies of a `width` x `height` tileable texture meet, laid out 2 x 2."""
+    return [Seam("vertical", width, 0, 2 * height, "wrap vertical"),
+            Seam("horizontal", height, 0, 2 * width, "wrap horizontal")]
+
+
 def grid_seams(tiles, exemplar_box, synthesized: np.ndarray) -> list[Seam]:
     """Every side shared by two cells of a tiled result (its tiles and the exemplar's box), each named after
     the tile it belongs to, where at least one side of it was synthesized."""

@@ -15,7 +15,7 @@ NEIGHBOURS = ((0, 1), (0, -1), (1, 0), (-1, 0))
 SEAM_DECAY = 4.0
 
 
-def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, decay: float) -> Tensor:
+def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, decay: float, wrap: bool = False) -> Tensor:
     """Screened Poisson correction of the `synth` pixels of `canvas` (3, H, W); known pixels stay as they are.
 
     The new values x minimize, over 4-neighbour pairs (p, q) with p synthesized and q valid,
@@ -24,7 +24,8 @@ def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, decay: float) 
     texture's own gradients. Across the seam (q known) the guidance continues the known side's gradient,
     g_pq = k_q - k_q' with q' the known pixel beyond q (0 where there is none), instead of the jump that the
     synthesis left. The screening term confines the correction to about `decay` pixels from the seam.
-    Pixels neither known nor synthesized are left out (a free, Neumann boundary).
+    Pixels neither known nor synthesized are left out (a free, Neumann boundary). With `wrap` the canvas is a
+    torus: a pixel's neighbours across an edge are on the opposite edge.
     """
     known_np, synth_np = known.numpy(), synth.numpy()
     height, width = synth_np.shape
@@ -42,6 +43,8 @@ def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, decay: float) 
     rows, cols = [], []
     for dy, dx in NEIGHBOURS:
         qy, qx = ys + dy, xs + dx
+        if wrap:
+            qy, qx = qy % height, qx % width
         inside = (qy >= 0) & (qy < height) & (qx >= 0) & (qx < width)
         qy_c, qx_c = np.clip(qy, 0, height - 1), np.clip(qx, 0, width - 1)
         q_synth = inside & synth_np[qy_c, qx_c]
@@ -56,6 +59,8 @@ def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, decay: float) 
         p = np.nonzero(q_known)[0]
         ky, kx = qy[p], qx[p]
         by, bx = ky + dy, kx + dx  # the known pixel beyond q, away from p
+        if wrap:
+            by, bx = by % height, bx % width
         beyond = (by >= 0) & (by < height) & (bx >= 0) & (bx < width)
         beyond[beyond] = known_np[by[beyond], bx[beyond]]
         k = image[:, ky, kx]

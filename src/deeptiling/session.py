@@ -13,17 +13,18 @@ import torch
 from torch import Tensor
 
 from . import tiling
-from .config import ANCHORS, ExtendSpec, FillSpec, GrowSpec, Options
+from .config import ANCHORS, ExtendSpec, FillSpec, GrowSpec, Options, TileableSpec, WangSpec
 from .encoder import Encoder
 from .errors import DeeptilingError, invalid
-from .events import Callback, ignore
+from .events import Callback, TileFinished, TileStarted, ignore
 from .hardware import available_memory, resolve
 from .initialization import paper_alpha
-from .layouts import Box, extend_layout
+from .layouts import Box, Placement, extend_layout, tileable_layout
 from .statistics import gram, gram_loss, layer_position_weights, reached
 from .synthesis import LAYER_WEIGHTS, Layout, covered, downsample, synthesize
 from .material import Map, Material, as_material
 from .texture import Texture
+from .wang import BORDER, WangSet, complete_set
 from .weights import load_weights
 
 FILL_TILE = (256, 256)
@@ -105,18 +106,19 @@ class Session:
                                   for k, v in features.items()}
         return self._targets[key]
 
-    def features(self, image: Tensor, layers: tuple[str, ...]) -> dict[str, Tensor]:
-        """The encoder's fp32 features of `image` (3, H, W) at `layers`, each (1, C, h, w)."""
+    def features(self, image: Tensor, layers: tuple[str, ...], wrap: bool = False) -> dict[str, Tensor]:
+        """The encoder's fp32 features of `image` (3, H, W) at `layers`, each (1, C, h, w); `wrap`: a torus."""
         with torch.no_grad():
-            return self._network(image.to(self.compute.device)[None].contiguous(), layers)
+            return self._network(image.to(self.compute.device)[None].contiguous(), layers, wrap)
 
-    def loss(self, image: Tensor, valid: Tensor | None = None) -> float:
-        """Eq. (2) of `image` (3, H, W) against the exemplar, in fp32, over the `valid` pixels if given."""
+    def loss(self, image: Tensor, valid: Tensor | None = None, wrap: bool = False) -> float:
+        """Eq. (2) of `image` (3, H, W) against the exemplar, in fp32, over the `valid` pixels if given;
+        `wrap`: the image is a torus."""
         if min(image.shape[1:]) < self.encoder.min_size:
             raise DeeptilingError(f"image: {image.shape[2]}x{image.shape[1]} is too small to score; the network "
                                   f"needs at least {self.encoder.min_size} pixels a side")
         grams = {}
-        for layer, f in self.features(image, tuple(LAYER_WEIGHTS)).items():
+        for layer, f in self.features(image, tuple(LAYER_WEIGHTS), wrap).items():
             w = None if valid is None else layer_position_weights(valid, self.encoder.stride(layer)).to(f.device)
             grams[layer] = gram(f[0], w)
         return float(gram_loss(grams, self.targets(1, fp32=True), LAYER_WEIGHTS))
@@ -174,17 +176,90 @@ class Session:
 
     def extend(self, spec: ExtendSpec = ExtendSpec(), callback: Callback = ignore) -> Extension:
         """Merge a new tile with the original on one side and synthesize it (the paper's deep tiling)."""
+        return self._one_window(extend_layout(self.exemplar, spec), callback,
+                                "use grow for large outputs (it works tile by tile)")
+
+    def tileable(self, spec: TileableSpec = TileableSpec(), callback: Callback = ignore) -> Extension:
+        """A texture that tiles with itself: the same optimization on a torus (`tileable_layout`), the kept
+        centre of the original bit-exact. `Extension.tile` is the whole output."""
+        size = spec.size or (self.material.width, self.material.height)
+        if size[0] < self.material.width or size[1] < self.material.height:
+            raise invalid("size", f"{size[0]}x{size[1]}",
+                          f"at least the input's {self.material.width}x{self.material.height}")
+        return self._one_window(tileable_layout(self.exemplar, spec), callback,
+                                "a tileable texture is made in one window: pass a smaller --size")
+
+    def wang(self, spec: WangSpec = WangSpec(), directory: Path | None = None, resume: bool = False,
+             callback: Callback = ignore) -> WangSet:
+        """A complete Wang tile set (see `wang`): corner block, edge strips and tile interiors, each a window
+        of the one optimization, reported as tiles through `callback`. With `directory` each finished piece
+        is kept there and `resume` continues a stopped run."""
         start = time.perf_counter()
-        placement = extend_layout(self.exemplar, spec)
-        self.check_memory(placement.layout.size[1], placement.layout.size[0],
-                          "use grow for large outputs (it works tile by tile)")
-        rgb = self.synthesize(placement.layout, placement.extent, callback)
+        ew, eh = self.material.width, self.material.height
+        tw, th = spec.tile or (ew, eh)
+        if min(tw, th) < 64:
+            raise invalid("tile", f"{tw}x{th}", "at least 64x64 pixels (pass --tile)")
+        b, n = BORDER, spec.colors
+        exemplar = self.material.pixels
+        cx, cy = ew // 2, eh // 2
+        corner = exemplar[cy - b: cy + b, cx - b: cx + b]
+        channels, dtype = exemplar.shape[2], exemplar.dtype
+        colours = complete_set(n)
+        total = 2 * n + len(colours)
+        fingerprint = {"command": "wang", "options": dataclasses.asdict(self.options), "spec": dataclasses.asdict(spec),
+                       "weights": self._weights_digest(), "exemplar": tiling.digest(exemplar)}
+        state = tiling.open_pieces(directory, fingerprint, resume, total) if directory is not None else None
+        pieces: list[np.ndarray] = []
+
+        def piece(pixels: np.ndarray, known: np.ndarray) -> np.ndarray:
+            index = len(pieces)
+            saved = tiling.saved_piece(directory, state, index) if state is not None else None
+            if saved is None:
+                t0 = time.perf_counter()
+                callback(TileStarted(index, total, (0, 0, pixels.shape[1], pixels.shape[0])))
+                loss = tiling.synthesize_window(self, self.material, pixels, known, ~known, min(ew, eh),
+                                                tiling.tile_seed(self.options.seed, index))
+                if state is not None:
+                    tiling.save_piece(directory, state, index, pixels)
+                callback(TileFinished(index, total, loss, time.perf_counter() - t0))
+                saved = pixels
+            pieces.append(saved)
+            return saved
+
+        def strip(length: int, horizontal: bool) -> np.ndarray:
+            pixels = np.zeros((2 * b, length + 2 * b, channels), dtype)
+            known = np.zeros(pixels.shape[:2], bool)
+            for at in (0, length):
+                pixels[:, at: at + 2 * b], known[:, at: at + 2 * b] = corner if horizontal else corner.transpose(1, 0, 2), True
+            done = piece(pixels if horizontal else pixels.transpose(1, 0, 2).copy(), known if horizontal else known.T.copy())
+            return done
+
+        across = [strip(tw, True) for _ in range(n)]  # north and south edges: (2B, tw + 2B)
+        down = [strip(th, False) for _ in range(n)]  # east and west edges: (th + 2B, 2B)
+        tiles = []
+        for north, east, south, west in colours:
+            pixels = np.zeros((th, tw, channels), dtype)
+            pixels[:b] = across[north][b:, b: b + tw]
+            pixels[th - b:] = across[south][:b, b: b + tw]
+            pixels[:, :b] = down[west][b: b + th, b:]
+            pixels[:, tw - b:] = down[east][b: b + th, :b]
+            known = np.ones((th, tw), bool)
+            known[b: th - b, b: tw - b] = False
+            tiles.append(piece(pixels, known))
+        return WangSet(tuple(tiles), tuple(colours), n, b, time.perf_counter() - start)
+
+    def _one_window(self, placement: Placement, callback: Callback, advice: str) -> Extension:
+        """Synthesize a layout that fits one window: the memory checked first, the result composed."""
+        start = time.perf_counter()
+        layout = placement.layout
+        self.check_memory(layout.size[1], layout.size[0], advice)
+        rgb = self.synthesize(layout, placement.extent, callback)
         x, y, w, h = placement.tile
         tile = rgb[:, y: y + h, x: x + w]
-        tile_loss = self.loss(tile) if min(w, h) >= self.encoder.min_size else float("nan")
-        maps = self.material.compose(rgb, placement.layout.synth.numpy(), placement.original[:2])
-        return Extension(maps[0], rgb, placement.original, placement.tile, placement.layout.synth.numpy(),
-                         self.loss(rgb, placement.layout.valid), tile_loss, time.perf_counter() - start,
+        tile_loss = self.loss(tile, wrap=layout.wrap) if min(w, h) >= self.encoder.min_size else float("nan")
+        maps = self.material.compose(rgb, layout.synth.numpy(), placement.original[:2])
+        return Extension(maps[0], rgb, placement.original, placement.tile, layout.synth.numpy(),
+                         self.loss(rgb, layout.valid, layout.wrap), tile_loss, time.perf_counter() - start,
                          tuple(maps) if len(maps) > 1 else ())
 
 

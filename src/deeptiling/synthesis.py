@@ -35,6 +35,8 @@ class Layout:
     canvas: Tensor  # (3K, H, W) RGB in [0, 1] of K maps; values where neither known nor synthesized are ignored
     known: Tensor  # (H, W) bool: given pixels, which come back unchanged
     synth: Tensor  # (H, W) bool: pixels to synthesize, disjoint from `known`
+    # The canvas is a torus: its right edge touches its left, its bottom its top (tileable textures).
+    wrap: bool = False
 
     @property
     def valid(self) -> Tensor:
@@ -52,7 +54,7 @@ class Layout:
         size = (self.size[0] // scale, self.size[1] // scale)
         known = covered(self.known, size)
         valid = covered(self.valid, size)
-        return Layout(downsample(self.canvas, size), known, valid & ~known)
+        return Layout(downsample(self.canvas, size), known, valid & ~known, self.wrap)
 
 
 def downsample(image: Tensor, size: tuple[int, int]) -> Tensor:
@@ -62,17 +64,26 @@ def downsample(image: Tensor, size: tuple[int, int]) -> Tensor:
     return F.interpolate(image[None], size=size, mode="area")[0]
 
 
-def upsample_synthesized(image: Tensor, synth: Tensor, size: tuple[int, int]) -> Tensor:
+def upsample_synthesized(image: Tensor, synth: Tensor, size: tuple[int, int], wrap: bool = False) -> Tensor:
     """Bilinear upsampling of a coarse stage's synthesized pixels (3, h, w) to `size`, from those pixels only.
 
     Plain bilinear upsampling gives the first fine column beside the seam a quarter of the coarse known
     pixel next to it, a blurred copy of the original: that column starts as an outlier the Gram loss
     barely sees, and stays the line beside the seam. Normalized interpolation (Knutsson and Westin 1993,
     "Normalized and differential convolution") weighs the synthesized pixels alone; where none is near,
-    plain interpolation fills in.
+    plain interpolation fills in. With `wrap` the image is a torus: the edges interpolate across the wrap.
     """
     weight = synth.float()[None, None]
-    up = lambda t: F.interpolate(t, size=size, mode="bilinear", align_corners=False)[0]
+    if wrap:  # one coarse pixel of the other side around it, upsampled, then cut away
+        sy, sx = size[0] // image.shape[1], size[1] // image.shape[2]
+
+        def up(t: Tensor) -> Tensor:
+            padded = F.pad(t, (1, 1, 1, 1), mode="circular")
+            big = F.interpolate(padded, scale_factor=(sy, sx), mode="bilinear", align_corners=False)[0]
+            return big[:, sy: sy + size[0], sx: sx + size[1]]
+    else:
+        def up(t: Tensor) -> Tensor:
+            return F.interpolate(t, size=size, mode="bilinear", align_corners=False)[0]
     plain, total, part = up(image[None]), up(weight), up(image[None] * weight)
     return torch.where(total > 1e-6, part / total.clamp_min(1e-6), plain)
 
@@ -104,8 +115,9 @@ class Objective:
         # summed once (`constant`). The rest, as index tensors into the crop's feature rows: cells wholly valid
         # but not wholly synthesized (`rest`), and cells wholly synthesized (`region`).
         deepest = max(LAYER_WEIGHTS, key=encoder.names.index)
-        self.crop = receptive_crop(layout.synth, encoder.stride(deepest) + 2 * encoder.halo(deepest),
-                                   encoder.stride(deepest))
+        # On a torus every position may see a synthesized pixel through the wrap: no crop.
+        self.crop = (0, layout.size[0], 0, layout.size[1]) if layout.wrap else receptive_crop(
+            layout.synth, encoder.stride(deepest) + 2 * encoder.halo(deepest), encoder.stride(deepest))
         y0, y1, x0, x1 = self.crop
         static = None
         if (y1 - y0, x1 - x0) != layout.size:
@@ -153,7 +165,8 @@ class Objective:
 
     def __call__(self, free: Tensor) -> Tensor:
         y0, y1, x0, x1 = self.crop
-        features = self.encoder(self._prepared(self.image(free)[:, y0:y1, x0:x1]), tuple(LAYER_WEIGHTS))
+        features = self.encoder(self._prepared(self.image(free)[:, y0:y1, x0:x1]), tuple(LAYER_WEIGHTS),
+                                self.layout.wrap)
         grams, region = {}, {}
         for layer in LAYER_WEIGHTS:
             grams[layer], region[layer] = gram_of_parts(
@@ -185,7 +198,7 @@ def receptive_crop(synth: Tensor, reach: int, cell: int) -> tuple[int, int, int,
 def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator) -> Tensor:
     """The starting canvas: the paper's seam-removal init or white noise in the pixels to synthesize."""
     if init == "seam":
-        return seam_init(layout.canvas, layout.known, alpha, generator)
+        return seam_init(layout.canvas, layout.known, alpha, generator, layout.wrap)
     return noise_init(layout.canvas, layout.known, generator)
 
 
@@ -210,10 +223,10 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
             # Departure: at a coarse stage alpha is per coarse pixel, i.e. the same physical distance.
             free = initial(stage, options.init, alpha * scale, generator)
         else:
-            free = upsample_synthesized(current, previous.synth, stage.size)
+            free = upsample_synthesized(current, previous.synth, stage.size, layout.wrap)
         # Pixels outside the valid region are never scored, but the 3x3 convolutions next to it see them:
         # they hold the init's mirror and noise (or the coarser stage's result), not black.
-        stage = Layout(torch.where(stage.valid, stage.canvas, free.cpu()), stage.known, stage.synth)
+        stage = Layout(torch.where(stage.valid, stage.canvas, free.cpu()), stage.known, stage.synth, layout.wrap)
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
         objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight)
         if deadline is None or time.perf_counter() < deadline:
@@ -226,7 +239,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
     if schedule.seam_correction:
         # Departure (seam fix): the Gram loss hardly sees one bad column, so the cut the optimization leaves
         # at the seam is removed afterwards in the gradient domain, in the new pixels only.
-        result = seam_correction(result, layout.known, layout.synth, SEAM_DECAY)
+        result = seam_correction(result, layout.known, layout.synth, SEAM_DECAY, layout.wrap)
     return result
 
 

@@ -203,10 +203,11 @@ def differences(old: dict, new: dict) -> list[str]:
             if old.get(k) != new.get(k)]
 
 
-def open_job(directory: Path, fingerprint: dict, resume: bool, tiles: int, prepare) -> tuple[Canvas, State]:
+def open_job(directory: Path, fingerprint: dict, resume: bool, tiles: int, prepare,
+             with_canvas: bool = True) -> tuple[Canvas, State]:
     """Start a job in `directory`, or with `resume` continue the one there if its fingerprint matches.
 
-    `prepare(canvas)` fills a new canvas with its known pixels.
+    `prepare(directory)` makes a new canvas with its known pixels; a job `with_canvas` False has none.
     """
     fingerprint = json.loads(json.dumps(fingerprint))  # as it will read back from JSON
     if State.path(directory).exists():
@@ -218,7 +219,8 @@ def open_job(directory: Path, fingerprint: dict, resume: bool, tiles: int, prepa
         if changed:
             raise DeeptilingError(f"resume: the options differ from the run in {directory}: {'; '.join(changed)}")
         canvas = Canvas(directory)
-        canvas.check()
+        if with_canvas:
+            canvas.check()
         return canvas, state
     if resume:
         raise DeeptilingError(f"resume: nothing to resume in {directory} (no state.json); run without --resume "
@@ -237,12 +239,51 @@ def open_job(directory: Path, fingerprint: dict, resume: bool, tiles: int, prepa
     return canvas, state
 
 
+def open_pieces(directory: Path, fingerprint: dict, resume: bool, pieces: int) -> State:
+    """`open_job` for a job of separate pieces (a Wang set): each finished piece is a .npy file beside the
+    state, written before the state counts it."""
+    return open_job(directory, fingerprint, resume, pieces, lambda d: None, with_canvas=False)[1]
+
+
+def piece_path(directory: Path, index: int) -> Path:
+    return directory / f"piece_{index:05d}.npy"
+
+
+def saved_piece(directory: Path, state: State, index: int) -> np.ndarray | None:
+    """Piece `index` of a resumed job, if it was finished, else None."""
+    if index >= state.done:
+        return None
+    try:
+        return np.load(piece_path(directory, index))
+    except (OSError, ValueError) as e:
+        raise DeeptilingError(f"resume: {piece_path(directory, index)} is missing or damaged ({e}); delete "
+                              f"{directory} to start over") from None
+
+
+def save_piece(directory: Path, state: State, index: int, pixels: np.ndarray) -> None:
+    """Keep finished piece `index`, then count it in the state (a kill in between redoes only this piece)."""
+    tmp = directory / f"piece_{index:05d}.part.npy"
+    np.save(tmp, pixels)
+    os.replace(tmp, piece_path(directory, index))
+    State(state.fingerprint, state.tiles, index + 1).save(directory)
+
+
 def _holds(directory: Path, fingerprint: dict) -> bool:
     """Whether `directory` holds the state of a job with this fingerprint."""
     try:
         return State.load(directory).fingerprint == fingerprint
     except DeeptilingError:
         return False
+
+
+def synthesize_window(session, like: Material, pixels: np.ndarray, known: np.ndarray, synth: np.ndarray,
+                      extent: int, seed: int) -> float:
+    """Synthesize the `synth` pixels of one window of stacked `pixels` (in `like`'s format), in place, beside
+    the `known` ones; returns the window's fp32 loss."""
+    layout = Layout(like.rgb_of(pixels), torch.from_numpy(known), torch.from_numpy(synth))
+    rgb = session.synthesize(layout, extent, seed=seed)
+    like.encode_into(pixels, rgb, synth)
+    return session.loss(rgb, layout.valid)
 
 
 def run_tiles(session, canvas: Canvas, tiles: list[Box], state: State, directory: Path, extent: int,
@@ -264,10 +305,8 @@ def run_tiles(session, canvas: Canvas, tiles: list[Box], state: State, directory
         synth &= ~known
         loss = float("nan")
         if synth.any():
-            layout = Layout(like.rgb_of(pixels), torch.from_numpy(known), torch.from_numpy(synth))
-            rgb = session.synthesize(layout, extent, seed=tile_seed(session.options.seed, index))
-            like.encode_into(pixels, rgb, synth)
-            loss = session.loss(rgb, layout.valid)
+            loss = synthesize_window(session, like, pixels, known, synth, extent,
+                                     tile_seed(session.options.seed, index))
             inside = (slice(y - y0, y - y0 + h), slice(x - x0, x - x0 + w))
             canvas.write(tile, pixels[inside], (known | synth)[inside])
         state = State(state.fingerprint, state.tiles, index + 1)
