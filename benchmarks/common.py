@@ -15,6 +15,18 @@ def textures(folder: str | Path) -> list[Path]:
                   if p.suffix.lower() in (".png", ".jpg", ".jpeg") and not any(s in p.name for s in SKIP))
 
 
+def centre_crop(path: Path, size: int):
+    """The centre `size` x `size` of a texture's pixels (smaller if it is), alpha dropped."""
+    import numpy as np
+
+    import deeptiling
+
+    pixels = deeptiling.load(path).pixels
+    side = min(size, *pixels.shape[:2])
+    top, left = (pixels.shape[0] - side) // 2, (pixels.shape[1] - side) // 2
+    return np.ascontiguousarray(pixels[top: top + side, left: left + side, :3 if pixels.shape[2] >= 3 else 1])
+
+
 def table(header: list[str], rows: list[list[str]]) -> None:
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))

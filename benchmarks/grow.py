@@ -31,7 +31,7 @@ def peak_mb() -> float:
 def run_one(texture: str, size: int, tiles: int) -> dict:
     import deeptiling
     from deeptiling.events import TileFinished
-    from deeptiling.tiling import Canvas, write_output
+    from deeptiling.store import Canvas, write_output
 
     pixels = deeptiling.load(texture).pixels
     top, left = (pixels.shape[0] - 256) // 2, (pixels.shape[1] - 256) // 2

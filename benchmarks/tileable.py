@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import reference_seconds, table, textures  # noqa: E402
+from common import centre_crop, reference_seconds, table, textures  # noqa: E402
 
 
 def main() -> None:
@@ -45,10 +45,8 @@ def main() -> None:
     encoder = Encoder(load_weights("normalized"))
     rows, ratios = [], {"seam": [], "gram": [], "swd": [], "lbp": [], "cost tileable": [], "cost extend": []}
     for path in textures(args.folder):
-        pixels = deeptiling.load(path).pixels
-        side = min(args.size, *pixels.shape[:2])
-        top, left = (pixels.shape[0] - side) // 2, (pixels.shape[1] - side) // 2
-        crop = np.ascontiguousarray(pixels[top: top + side, left: left + side, :3 if pixels.shape[2] >= 3 else 1])
+        crop = centre_crop(path, args.size)
+        side = crop.shape[0]
         session = Session(crop, Options(preset=args.preset), encoder=encoder)
         start = time.perf_counter()
         tiled = session.tileable(TileableSpec())

@@ -20,8 +20,8 @@ from deeptiling.errors import InvalidParameter
 from deeptiling.metrics import grid_seams
 from deeptiling.statistics import gram
 from deeptiling.events import ignore
-from deeptiling.tiling import (Canvas, State, box_distance, differences, fill_order, grid, grow_order, tile_seed,
-                               window_of, write_output)
+from deeptiling.plan import box_distance, fill_order, grid, grow_order, tile_seed, window_of
+from deeptiling.store import Canvas, State, differences, write_output
 
 
 def test_grid_covers_the_canvas_aligned_to_the_origin():

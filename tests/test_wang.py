@@ -118,3 +118,21 @@ def test_wang_through_the_cli_writes_tiles_atlas_json_and_a_layout(tmp_path, cap
     assert not (folder / ".deeptiling").exists()
     assert len(evaluation["seams"]) == 7  # 2 rows x 2 vertical joins, 3 columns x 1 horizontal join
     assert evaluation["metrics"]["copy_tiles"] is not None
+
+
+def test_a_material_makes_one_wang_set_with_a_folder_per_map(tmp_path, capsys):
+    from conftest import material_maps
+
+    maps = material_maps(64)
+    (tmp_path / "m").mkdir()
+    save(maps["color"], tmp_path / "m" / "rock_Color.png")
+    save(maps["height"], tmp_path / "m" / "rock_Height.png")
+    argv = ["wang", "--material", str(tmp_path / "m"), "-o", str(tmp_path / "tiles"),
+            "--weights", save_tiny_weights(tmp_path / "tiny.pth"), "--scales", "1", "--iterations", "2",
+            "--precision", "fp32", "--device", "cpu", "-q"]
+    assert main(argv) == 0
+    colour, height = tmp_path / "tiles" / "rock_Color", tmp_path / "tiles" / "rock_Height"
+    assert load(colour / "tile_0000.png").pixels.shape == (64, 64, 3)
+    assert load(height / "tile_1111.png").pixels.dtype == np.uint16
+    assert load(height / "atlas.png").pixels.shape == (256, 256, 1)
+    assert (tmp_path / "tiles" / "tiles.json").exists()

@@ -267,9 +267,7 @@ def _run_extend(args: argparse.Namespace) -> int:
     session = Session(material, options)
     with Progress(args.quiet) as progress:
         result = session.extend(spec, progress)
-    for m, pixels, out in zip(material.maps, result.maps or (result.pixels,), outs):
-        _prepare_folder(out)
-        formats.save(to_convention(pixels, m, args.to_convention), out)
+    _save_maps(args, material, result, outs)
     if not args.quiet:
         h, w = result.pixels.shape[:2]
         print(f"wrote {_listed(outs)} ({w}x{h}); loss {result.loss:.3e} (merged), {result.tile_loss:.3e} (tile); "
@@ -292,9 +290,7 @@ def _run_tileable(args: argparse.Namespace) -> int:
     session = Session(material, options)
     with Progress(args.quiet) as progress:
         result = session.tileable(spec, progress)
-    for m, pixels, out in zip(material.maps, result.maps or (result.pixels,), outs):
-        _prepare_folder(out)
-        formats.save(to_convention(pixels, m, args.to_convention), out)
+    _save_maps(args, material, result, outs)
     if not args.quiet:
         print(f"wrote {_listed(outs)} ({width}x{height}, tiles with itself); loss {result.loss:.3e}; "
               f"{result.seconds:.1f} s", file=sys.stderr if args.json else sys.stdout)
@@ -372,6 +368,13 @@ def _run_wang(args: argparse.Namespace) -> int:
         _evaluate_result(args, session, made, everything, result.seconds,
                          seams=grid_seams(cells, None, everything), tiles=interiors)
     return EXIT_OK
+
+
+def _save_maps(args: argparse.Namespace, material: Material, result, outs: list[Path]) -> None:
+    """Each map of a one-window result to its output, normal maps in --to-convention."""
+    for m, pixels, out in zip(material.maps, result.maps or (result.pixels,), outs):
+        _prepare_folder(out)
+        formats.save(to_convention(pixels, m, args.to_convention), out)
 
 
 def _inputs(args: argparse.Namespace, what: str) -> tuple[Material, list[Path]]:
@@ -465,7 +468,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     from .evaluation import evaluate, evaluate_set
     from .metrics import find_exemplar, grid_seams
     from .session import Session
-    from .tiling import grid
+    from .plan import grid
 
     if args.tile is not None:
         check_pair("tile", args.tile, "WIDTHxHEIGHT, positive integers")
@@ -537,7 +540,7 @@ def _finish_tiled(args, session, result, outs: list[Path], directory: Path, miss
     """Write a finished grow or fill (a fill passes its `missing` mask), each map of a material to its own
     output, then evaluate it if asked."""
     from .metrics import grid_seams
-    from .tiling import Canvas, write_output
+    from .store import Canvas, write_output
 
     if not result.complete:
         if not args.quiet:

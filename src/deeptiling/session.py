@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from . import tiling
+from . import plan, runner, store
 from .config import ANCHORS, ExtendSpec, FillSpec, GrowSpec, Options, TileableSpec, WangSpec
 from .encoder import Encoder
 from .errors import DeeptilingError, invalid
@@ -207,20 +207,20 @@ class Session:
         colours = complete_set(n)
         total = 2 * n + len(colours)
         fingerprint = {"command": "wang", "options": dataclasses.asdict(self.options), "spec": dataclasses.asdict(spec),
-                       "weights": self._weights_digest(), "exemplar": tiling.digest(exemplar)}
-        state = tiling.open_pieces(directory, fingerprint, resume, total) if directory is not None else None
+                       "weights": self._weights_digest(), "exemplar": store.digest(exemplar)}
+        state = store.open_pieces(directory, fingerprint, resume, total) if directory is not None else None
         pieces: list[np.ndarray] = []
 
         def piece(pixels: np.ndarray, known: np.ndarray) -> np.ndarray:
             index = len(pieces)
-            saved = tiling.saved_piece(directory, state, index) if state is not None else None
+            saved = store.saved_piece(directory, state, index) if state is not None else None
             if saved is None:
                 t0 = time.perf_counter()
                 callback(TileStarted(index, total, (0, 0, pixels.shape[1], pixels.shape[0])))
-                loss = tiling.synthesize_window(self, self.material, pixels, known, ~known, min(ew, eh),
-                                                tiling.tile_seed(self.options.seed, index))
+                loss = self._window_synthesis(self.material, min(ew, eh))(
+                    pixels, known, ~known, plan.tile_seed(self.options.seed, index))
                 if state is not None:
-                    tiling.save_piece(directory, state, index, pixels)
+                    store.save_piece(directory, state, index, pixels)
                 callback(TileFinished(index, total, loss, time.perf_counter() - t0))
                 saved = pixels
             pieces.append(saved)
@@ -278,18 +278,18 @@ class Session:
         box = (round((width - ew) * fx), round((height - eh) * fy), ew, eh)
         tile = spec.tile or (ew, eh)
         stacked = self.material.pixels
-        tiling.check_job((width, height), tile, stacked.shape[2] * stacked.itemsize, directory)
+        plan.check_job((width, height), tile, stacked.shape[2] * stacked.itemsize, directory)
         self._check_window((width, height), tile)
-        cells = [t for t in tiling.grid((width, height), tile, box[:2]) if not _inside(t, box)]
-        tiles = tiling.grow_order(cells, box)
+        cells = [t for t in plan.grid((width, height), tile, box[:2]) if not _inside(t, box)]
+        tiles = plan.grow_order(cells, box)
 
-        def prepare(d: Path) -> tiling.Canvas:
-            canvas = tiling.Canvas.create(d, (height, width, stacked.shape[2]), stacked.dtype)
+        def prepare(d: Path) -> store.Canvas:
+            canvas = store.Canvas.create(d, (height, width, stacked.shape[2]), stacked.dtype)
             canvas.write(box, stacked, np.ones((eh, ew), bool))
             return canvas
 
         fingerprint = {"command": "grow", "options": dataclasses.asdict(self.options), "weights": self._weights_digest(),
-                       "spec": dataclasses.asdict(spec), "exemplar": tiling.digest(stacked)}
+                       "spec": dataclasses.asdict(spec), "exemplar": store.digest(stacked)}
         return self._tiled(directory, resume, fingerprint, tiles, prepare, box, min(ew, eh), self.material, callback,
                            max_tiles)
 
@@ -318,32 +318,42 @@ class Session:
         # A hole that fits in one tile is filled in one window; larger ones in a grid from its corner.
         tile = spec.tile or (hole[2:] if max(hole[2:]) <= FILL_ONE_WINDOW else FILL_TILE)
         self._check_window((image.width, image.height), tile)
-        tiles = tiling.fill_order(
-            [t for t in tiling.grid((image.width, image.height), tile, hole[:2])
+        tiles = plan.fill_order(
+            [t for t in plan.grid((image.width, image.height), tile, hole[:2])
              if missing[t[1]: t[1] + t[3], t[0]: t[0] + t[2]].any()], ~missing)
 
         stacked = image.pixels
 
-        def prepare(d: Path) -> tiling.Canvas:
-            canvas = tiling.Canvas.create(d, stacked.shape, stacked.dtype)
+        def prepare(d: Path) -> store.Canvas:
+            canvas = store.Canvas.create(d, stacked.shape, stacked.dtype)
             canvas.write((0, 0, image.width, image.height), stacked, ~missing)
             return canvas
 
         fingerprint = {"command": "fill", "options": dataclasses.asdict(self.options), "weights": self._weights_digest(),
-                       "spec": dataclasses.asdict(spec), "image": tiling.digest(stacked, missing),
-                       "exemplar": tiling.digest(self.material.pixels,
+                       "spec": dataclasses.asdict(spec), "image": store.digest(stacked, missing),
+                       "exemplar": store.digest(self.material.pixels,
                                                  None if self.known is None else self.known.numpy())}
         extent = min(self.texture.width, self.texture.height)
         return self._tiled(directory, resume, fingerprint, tiles, prepare, None, extent, image, callback, max_tiles)
 
     def _check_window(self, size: tuple[int, int], tile: tuple[int, int]) -> None:
         """`check_memory` for the largest window of a tiled job: a tile and its margin, inside the canvas."""
-        w, h = (min(s, t + 2 * tiling.MARGIN) for s, t in zip(size, tile))
+        w, h = (min(s, t + 2 * plan.MARGIN) for s, t in zip(size, tile))
         self.check_memory(w, h, "pass a smaller --tile")
+
+    def _window_synthesis(self, like: Material, extent: int) -> runner.WindowSynthesis:
+        """The function the job loop calls for each window: synthesize its `synth` pixels of stacked
+        `pixels` (in `like`'s format) in place, beside the `known` ones; returns the window's fp32 loss."""
+        def synthesize(pixels: np.ndarray, known: np.ndarray, synth: np.ndarray, seed: int) -> float:
+            layout = Layout(like.rgb_of(pixels), torch.from_numpy(known), torch.from_numpy(synth))
+            rgb = self.synthesize(layout, extent, seed=seed)
+            like.encode_into(pixels, rgb, synth)
+            return self.loss(rgb, layout.valid)
+        return synthesize
 
     def _weights_digest(self) -> str:
         """The network's weights, so a job never resumes with other weights than it started with."""
-        return tiling.digest(*(t.detach().float().cpu().numpy() for t in self.encoder.state_dict().values()))
+        return store.digest(*(t.detach().float().cpu().numpy() for t in self.encoder.state_dict().values()))
 
     def _tiled(self, directory, resume, fingerprint, tiles, prepare, box, extent, like, callback,
                max_tiles) -> Tiled:
@@ -352,8 +362,9 @@ class Session:
         start = time.perf_counter()
 
         def run(d: Path) -> tuple[np.ndarray, bool]:
-            canvas, state = tiling.open_job(d, fingerprint, resume, len(tiles), prepare)
-            complete = tiling.run_tiles(self, canvas, tiles, state, d, extent, like, callback, max_tiles)
+            canvas, state = store.open_job(d, fingerprint, resume, len(tiles), prepare)
+            complete = runner.run_tiles(self._window_synthesis(like, extent), self.options.seed, canvas, tiles,
+                                        state, d, callback, max_tiles)
             return np.load(canvas.pixels_path, mmap_mode="r"), complete
 
         if directory is not None:

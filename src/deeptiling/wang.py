@@ -11,7 +11,7 @@ the pixels that touching tiles share are made once and copied into every tile th
   both ends, its middle synthesized beside them. A tile takes the half of the strip on its side of the edge,
   so both tiles along an edge hold the two halves of one strip, which meet as they were synthesized;
 - each tile's **interior** (the tile less its B-pixel border) is synthesized inside the border its four colours
-  give, from its own noise (`tiling.tile_seed`), so no two tiles are alike inside.
+  give, from its own noise (`plan.tile_seed`), so no two tiles are alike inside.
 
 Departure from the paper: Cohen et al. cut diamond-shaped samples of the exemplar along minimum-error seams;
 this project synthesizes every piece instead (edge strips and interiors are fills), so pieces never copy the

@@ -1,9 +1,7 @@
-"""Grow and fill: many windows of the one optimization, tile by tile, on a canvas kept on disk.
+"""A tiled job's files: the canvas and its known mask (.npy, mapped only per window), the state that makes it
+resumable, finished pieces of a job without a canvas, and the canvas written out as an image.
 
-Each tile is synthesized in a window: the tile plus MARGIN pixels of context on every side, clipped to the
-canvas (the paper's "union of all other tiles surrounding the missing part"). Memory is bounded by one window;
-the canvas and its known-pixel mask live in .npy files that are mapped only for each window's read and write.
-A run killed at any moment resumes from those files (see `State`).
+A run killed at any moment resumes from these files (see `State` and `open_job`).
 """
 
 from __future__ import annotations
@@ -11,97 +9,17 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import shutil
-import tempfile
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
-from scipy import ndimage
 
 from .errors import DeeptilingError
-from .events import Callback, TileFinished, TileStarted
-from .layouts import Box
-from .synthesis import Layout
 from .formats import TIFF_SUFFIXES, TIFF_TILE, check_output, save, save_tiff
+from .layouts import Box
 from .material import Material, to_convention
 
-# Context around each tile. pool4's receptive field is 124 px; 128 covers it and keeps windows aligned to
-# pool4's 16 px cells.
-MARGIN = 128
 STATE_VERSION = 1
-
-
-def grid(size: tuple[int, int], tile: tuple[int, int], origin: tuple[int, int]) -> list[Box]:
-    """Tiles of `tile` (w, h) covering a canvas of `size` (w, h), aligned so that a corner falls on `origin`."""
-    (width, height), (tw, th), (ox, oy) = size, tile, origin
-    xs = sorted({0, *range(ox % tw, width, tw)})
-    ys = sorted({0, *range(oy % th, height, th)})
-    return [(x, y, min(nx, width) - x, min(ny, height) - y)
-            for y, ny in zip(ys, ys[1:] + [height]) for x, nx in zip(xs, xs[1:] + [width])]
-
-
-# More tiles than this is years of work for one machine, and the plan alone would not fit in memory.
-MAX_TILES = 1_000_000
-
-
-def check_job(size: tuple[int, int], tile: tuple[int, int], bytes_per_pixel: int, directory: Path | None) -> None:
-    """Refuse, before any work, a grow whose plan or canvas cannot fit: too many tiles, or a canvas (pixels and
-    known mask) larger than the free space of the disk it goes on."""
-    (width, height), (tw, th) = size, tile
-    tiles = -(-width // tw) * -(-height // th)
-    if tiles > MAX_TILES:
-        raise DeeptilingError(f"size: {width}x{height} in {tw}x{th} tiles is {tiles} tiles, more than {MAX_TILES}; "
-                              "grow a smaller texture or pass a larger --tile")
-    need = width * height * (bytes_per_pixel + 1)
-    where = Path(directory) if directory is not None else Path(tempfile.gettempdir())
-    while not where.exists() and where != where.parent:
-        where = where.parent
-    free = shutil.disk_usage(where).free
-    if need > free:
-        raise DeeptilingError(f"size: {width}x{height} needs {need / 1e9:.1f} GB of disk for its canvas, and {where} "
-                              f"has {free / 1e9:.1f} GB free; grow a smaller texture or write to a larger disk")
-
-
-def tile_seed(seed: int, index: int) -> int:
-    """The seed of tile `index`'s noise, derived from the job's `seed` (numpy's SeedSequence): tiles whose
-    windows are alike do not start from the same noise, and a tile's start does not depend on the others."""
-    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
-
-
-def box_distance(a: Box, b: Box) -> float:
-    """Euclidean gap between two boxes; 0 when they touch or overlap."""
-    dx = max(b[0] - (a[0] + a[2]), a[0] - (b[0] + b[2]), 0)
-    dy = max(b[1] - (a[1] + a[3]), a[1] - (b[1] + b[3]), 0)
-    return float(np.hypot(dx, dy))
-
-
-def grow_order(tiles: list[Box], exemplar: Box) -> list[Box]:
-    """A wavefront from the exemplar: nearest tiles first, those beside it before those at its corners."""
-    def key(t: Box):
-        cx, cy = t[0] + t[2] / 2, t[1] + t[3] / 2
-        ex, ey = exemplar[0] + exemplar[2] / 2, exemplar[1] + exemplar[3] / 2
-        return box_distance(t, exemplar), abs(cx - ex) + abs(cy - ey), t[1], t[0]
-    return sorted(tiles, key=key)
-
-
-def fill_order(tiles: list[Box], known: np.ndarray) -> list[Box]:
-    """Border inward: tiles whose missing pixels are nearest the known ones first."""
-    distance = ndimage.distance_transform_edt(~known)
-
-    def key(t: Box):
-        inside = distance[t[1]: t[1] + t[3], t[0]: t[0] + t[2]]
-        return float(inside[inside > 0].min()), t[1], t[0]
-    return sorted(tiles, key=key)
-
-
-def window_of(tile: Box, size: tuple[int, int], margin: int = MARGIN) -> Box:
-    x, y, w, h = tile
-    x0, y0 = max(0, x - margin), max(0, y - margin)
-    x1, y1 = min(size[0], x + w + margin), min(size[1], y + h + margin)
-    return x0, y0, x1 - x0, y1 - y0
 
 
 class Canvas:
@@ -274,45 +192,6 @@ def _holds(directory: Path, fingerprint: dict) -> bool:
         return State.load(directory).fingerprint == fingerprint
     except DeeptilingError:
         return False
-
-
-def synthesize_window(session, like: Material, pixels: np.ndarray, known: np.ndarray, synth: np.ndarray,
-                      extent: int, seed: int) -> float:
-    """Synthesize the `synth` pixels of one window of stacked `pixels` (in `like`'s format), in place, beside
-    the `known` ones; returns the window's fp32 loss."""
-    layout = Layout(like.rgb_of(pixels), torch.from_numpy(known), torch.from_numpy(synth))
-    rgb = session.synthesize(layout, extent, seed=seed)
-    like.encode_into(pixels, rgb, synth)
-    return session.loss(rgb, layout.valid)
-
-
-def run_tiles(session, canvas: Canvas, tiles: list[Box], state: State, directory: Path, extent: int,
-              like: Material, callback: Callback, max_tiles: int | None = None) -> bool:
-    """Synthesize the tiles not done yet, in order, saving the state after each; at most `max_tiles` of them.
-    Returns whether every tile is done."""
-    height, width = canvas.shape[:2]
-    stop = len(tiles) if max_tiles is None else min(len(tiles), state.done + max_tiles)
-    for index in range(state.done, stop):
-        tile = tiles[index]
-        start = time.perf_counter()
-        callback(TileStarted(index, len(tiles), tile))
-        window = window_of(tile, (width, height))
-        pixels, known = canvas.read(window)
-        x0, y0 = window[0], window[1]
-        x, y, w, h = tile
-        synth = np.zeros_like(known)
-        synth[y - y0: y - y0 + h, x - x0: x - x0 + w] = True
-        synth &= ~known
-        loss = float("nan")
-        if synth.any():
-            loss = synthesize_window(session, like, pixels, known, synth, extent,
-                                     tile_seed(session.options.seed, index))
-            inside = (slice(y - y0, y - y0 + h), slice(x - x0, x - x0 + w))
-            canvas.write(tile, pixels[inside], (known | synth)[inside])
-        state = State(state.fingerprint, state.tiles, index + 1)
-        state.save(directory)
-        callback(TileFinished(index, len(tiles), loss, time.perf_counter() - start))
-    return stop == len(tiles)
 
 
 def write_output(canvas: Canvas, path: Path, material: Material | None = None, index: int = 0,

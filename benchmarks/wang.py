@@ -1,0 +1,84 @@
+"""Wang tile sets on the shared textures: a random 8 x 8 layout scored at every join, against an extend tile.
+
+    .venv/bin/python benchmarks/wang.py ../shared/textures [--size 128] [--preset fast] [--only a,b] [--out DIR]
+
+For each texture (a centre crop of SIZE, alpha dropped): `Session.wang` with 2 colours (16 tiles of SIZE), a
+random valid 8 x 8 layout (seed 0) scored with `evaluate` at each of its 112 joins (the band's worst pair, as
+everywhere; mean and worst over the joins; goal 1.3 and 2.0), `copy_tiles` between the tiles' interiors (goal
+near 0), and gram, swd and lbp of the layout over those of an extend tile of the same crop (goal <= 1.5). The
+layouts are written to --out for looking at.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from common import centre_crop, reference_seconds, table, textures  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("folder")
+    parser.add_argument("--size", type=int, default=128)
+    parser.add_argument("--preset", default="fast")
+    parser.add_argument("--only", default="", help="comma-separated texture names (default: all)")
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "out" / "wang")
+    args = parser.parse_args()
+
+    import deeptiling
+    from deeptiling import ExtendSpec, Options, Session
+    from deeptiling.config import WangSpec
+    from deeptiling.encoder import Encoder
+    from deeptiling.evaluation import evaluate
+    from deeptiling.metrics import grid_seams
+    from deeptiling.wang import BORDER, assemble, random_layout
+    from deeptiling.weights import load_weights
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    unit = reference_seconds()
+    print(f"reference evaluation: {unit:.3f} s\n")
+    encoder = Encoder(load_weights("normalized"))
+    only = set(filter(None, args.only.split(",")))
+    rows, summary = [], {k: [] for k in ("seam mean", "seam worst", "copy_tiles", "gram", "swd", "lbp", "cost")}
+    for path in textures(args.folder):
+        if only and path.stem not in only:
+            continue
+        crop = centre_crop(path, args.size)
+        side = crop.shape[0]
+        session = Session(crop, Options(preset=args.preset), encoder=encoder)
+        start = time.perf_counter()
+        tiles = session.wang(WangSpec(colors=2))
+        seconds = time.perf_counter() - start
+        layout = random_layout(2, 8, 8, seed=0)
+        image = assemble(list(tiles.tiles), layout)
+        deeptiling.save(image, args.out / f"{path.stem}_8x8.png")
+        cells = [(c * side, r * side, side, side) for r in range(8) for c in range(8)]
+        everything = np.ones(image.shape[:2], bool)
+        b = BORDER
+        w = evaluate(session, deeptiling.from_array(image), synthesized=everything,
+                     seams=grid_seams(cells, None, everything),
+                     tiles=[(x + b, y + b, s - 2 * b, s - 2 * b) for x, y, s, _ in cells])
+        extended = session.extend(ExtendSpec("right"))
+        e = evaluate(session, deeptiling.from_array(extended.pixels), extended.original,
+                     synthesized=extended.synthesized)
+        values = {"seam mean": w.seam_mean, "seam worst": w.seam_worst, "copy_tiles": w.copy_tiles,
+                  "gram": w.gram / e.gram, "swd": w.swd / e.swd, "lbp": w.lbp / e.lbp, "cost": seconds / unit}
+        for k, v in values.items():
+            summary[k].append(v)
+        rows.append([path.stem] + [f"{v:.2f}" if k != "cost" else f"{v:.0f}" for k, v in values.items()])
+    table(["texture", "seam mean", "seam worst", "copy between tiles", "gram / extend's", "swd / extend's",
+           "lbp / extend's", "cost of the set"], rows)
+    print()
+    table(["measure", "median", "worst"],
+          [[k, f"{statistics.median(v):.2f}", f"{max(v):.2f}"] for k, v in summary.items()])
+
+
+if __name__ == "__main__":
+    main()
