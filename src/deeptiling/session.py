@@ -226,13 +226,20 @@ class Session:
             pieces.append(saved)
             return saved
 
+        # An edge strip is the middle 2B of a window `depth` deep across the edge, synthesized around the corner
+        # block at both ends: a 2B-deep window alone is too thin for the coarse stages, and came out as noise.
+        depth = min(tw, th)
+        mid = depth // 2 - b
+
         def strip(length: int, horizontal: bool) -> np.ndarray:
-            pixels = np.zeros((2 * b, length + 2 * b, channels), dtype)
+            pixels = np.zeros((depth, length + 2 * b, channels), dtype)
             known = np.zeros(pixels.shape[:2], bool)
-            for at in (0, length):
-                pixels[:, at: at + 2 * b], known[:, at: at + 2 * b] = corner if horizontal else corner.transpose(1, 0, 2), True
-            done = piece(pixels if horizontal else pixels.transpose(1, 0, 2).copy(), known if horizontal else known.T.copy())
-            return done
+            for at in (0, length):  # built along x, and turned for a vertical edge before synthesis
+                pixels[mid: mid + 2 * b, at: at + 2 * b] = corner if horizontal else corner.transpose(1, 0, 2)
+                known[mid: mid + 2 * b, at: at + 2 * b] = True
+            if horizontal:
+                return piece(pixels, known)[mid: mid + 2 * b]
+            return piece(pixels.transpose(1, 0, 2).copy(), known.T.copy())[:, mid: mid + 2 * b]
 
         across = [strip(tw, True) for _ in range(n)]  # north and south edges: (2B, tw + 2B)
         down = [strip(th, False) for _ in range(n)]  # east and west edges: (th + 2B, 2B)
