@@ -4,8 +4,8 @@
 
 For each texture (a centre crop of SIZE, alpha dropped): `Session.wang` with 2 colours (16 tiles of SIZE), a
 random valid 8 x 8 layout (seed 0) scored with `evaluate` at each of its 112 joins (the band's worst pair, as
-everywhere; mean and worst over the joins; goal 1.3 and 2.0), `copy_tiles` between the tiles' interiors (goal
-near 0), and gram, swd and lbp of the layout over those of an extend tile of the same crop (goal <= 1.5). The
+everywhere; mean and worst over the joins; goal 1.3 and 2.0), `copy_tiles` between the interiors of the set's 16 tiles,
+measured on the atlas (goal near 0; a layout repeats its tiles by design), and gram, swd and lbp of the layout over those of an extend tile of the same crop (goal <= 1.5). The
 layouts are written to --out for looking at.
 """
 
@@ -37,8 +37,8 @@ def main() -> None:
     from deeptiling.config import WangSpec
     from deeptiling.encoder import Encoder
     from deeptiling.evaluation import evaluate
-    from deeptiling.metrics import grid_seams
-    from deeptiling.wang import BORDER, assemble, random_layout
+    from deeptiling.metrics import copy_between_tiles, grid_seams
+    from deeptiling.wang import BORDER, assemble, atlas_place, random_layout
     from deeptiling.weights import load_weights
 
     args.out.mkdir(parents=True, exist_ok=True)
@@ -63,12 +63,15 @@ def main() -> None:
         everything = np.ones(image.shape[:2], bool)
         b = BORDER
         w = evaluate(session, deeptiling.from_array(image), synthesized=everything,
-                     seams=grid_seams(cells, None, everything),
-                     tiles=[(x + b, y + b, s - 2 * b, s - 2 * b) for x, y, s, _ in cells])
+                     seams=grid_seams(cells, None, everything))
+        atlas = assemble(list(tiles.tiles), np.arange(16).reshape(4, 4))
+        copies = copy_between_tiles(deeptiling.from_array(atlas).rgb(),
+                                    [(x * side + b, y * side + b, side - 2 * b, side - 2 * b)
+                                     for x, y in (atlas_place(i, 2) for i in range(16))], np.ones(atlas.shape[:2], bool))
         extended = session.extend(ExtendSpec("right"))
         e = evaluate(session, deeptiling.from_array(extended.pixels), extended.original,
                      synthesized=extended.synthesized)
-        values = {"seam mean": w.seam_mean, "seam worst": w.seam_worst, "copy_tiles": w.copy_tiles,
+        values = {"seam mean": w.seam_mean, "seam worst": w.seam_worst, "copy_tiles": copies,
                   "gram": w.gram / e.gram, "swd": w.swd / e.swd, "lbp": w.lbp / e.lbp, "cost": seconds / unit}
         for k, v in values.items():
             summary[k].append(v)

@@ -117,7 +117,7 @@ def test_wang_through_the_cli_writes_tiles_atlas_json_and_a_layout(tmp_path, cap
     assert load(folder / "layout.png").pixels.shape == (128, 192, 3)
     assert not (folder / ".deeptiling").exists()
     assert len(evaluation["seams"]) == 7  # 2 rows x 2 vertical joins, 3 columns x 1 horizontal join
-    assert evaluation["metrics"]["copy_tiles"] is not None
+    assert evaluation["metrics"]["copy_tiles"] is not None and evaluation["metrics"]["copy_tiles"] < 0.1
 
 
 def test_a_material_makes_one_wang_set_with_a_folder_per_map(tmp_path, capsys):
@@ -136,3 +136,25 @@ def test_a_material_makes_one_wang_set_with_a_folder_per_map(tmp_path, capsys):
     assert load(height / "tile_1111.png").pixels.dtype == np.uint16
     assert load(height / "atlas.png").pixels.shape == (256, 256, 1)
     assert (tmp_path / "tiles" / "tiles.json").exists()
+
+
+def test_closed_layouts_run_without_the_region_term_unless_asked(encoder, monkeypatch):
+    from deeptiling.config import TileableSpec
+
+    seen = []
+
+    def record(layout, targets, network, compute, schedule, *rest):
+        seen.append(schedule.region_weight)
+        return layout.canvas
+
+    monkeypatch.setattr("deeptiling.session.synthesize", record)
+    image = stripes(64, 64)
+    Session(image, TINY, encoder=encoder).tileable(TileableSpec())
+    Session(image, TINY, encoder=encoder).wang(WangSpec(tile=(64, 64)))
+    assert set(seen) == {0.0}
+    seen.clear()
+    Session(image, dataclasses.replace(TINY, region_weight=0.5), encoder=encoder).tileable(TileableSpec())
+    from deeptiling import ExtendSpec
+
+    Session(image, TINY, encoder=encoder).extend(ExtendSpec())
+    assert seen == [0.5, 1.0]

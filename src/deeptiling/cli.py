@@ -358,15 +358,21 @@ def _run_wang(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"wrote {len(names)} tiles, an atlas and tiles.json to {folder}; {result.seconds:.1f} s",
               file=sys.stderr if args.json else sys.stdout)
-    if args.report or args.json:  # the layout, scored at every join; copies between the tiles' own interiors
-        made = [texture.from_array(assemble([material.split(t)[i] for t in result.tiles], layout))
-                for i in range(len(material.maps))]
+    if args.report or args.json:  # the layout, scored at every join; copies between the set's own interiors
+        from .metrics import copy_between_tiles
+
+        per_map = [[material.split(t)[i] for t in result.tiles] for i in range(len(material.maps))]
+        made = [texture.from_array(assemble(tiles, layout)) for tiles in per_map]
         cells = [(c * tw, r * th, tw, th) for r in range(rows) for c in range(columns)]
-        b = result.border
-        interiors = [(x + b, y + b, w - 2 * b, h - 2 * b) for x, y, w, h in cells]
         everything = np.ones((rows * th, columns * tw), bool)
-        _evaluate_result(args, session, made, everything, result.seconds,
-                         seams=grid_seams(cells, None, everything), tiles=interiors)
+        b = result.border
+        atlas_cells = [(x * tw + b, y * th + b, tw - 2 * b, th - 2 * b)
+                       for x, y in (atlas_place(i, n) for i in range(len(result.tiles)))]
+        copies = [copy_between_tiles(texture.from_array(assemble(tiles, np.arange(len(tiles)).reshape(-1, n * n)))
+                                     .rgb(), atlas_cells, np.ones((n * n * th, n * n * tw), bool))
+                  for tiles in per_map]
+        _evaluate_result(args, session, made, everything, result.seconds, copy_tiles=copies,
+                         seams=grid_seams(cells, None, everything))
     return EXIT_OK
 
 
@@ -519,20 +525,23 @@ def _tiled_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def _evaluate_result(args, session, results: list[texture.Texture], synthesized: np.ndarray, seconds: float,
-                     **how) -> None:
-    """Evaluate a result right after synthesis (`how`: evaluate's region, seams, filled, tiles) and publish."""
+                     copy_tiles: list[float] | None = None, **how) -> None:
+    """Evaluate a result right after synthesis (`how`: evaluate's region, seams, filled, tiles) and publish;
+    `copy_tiles`, one per map, replaces what `tiles` would give (a Wang set's, measured on its atlas)."""
     from .evaluation import evaluate, evaluate_set
 
     if len(results) == 1:
         evaluation = evaluate(session, results[0], synthesized=synthesized, **how)
     else:
         evaluation = evaluate_set(session, results, synthesized, **how)
-    timed = {"seconds": seconds, "peak_memory_mb": _peak_memory_mb()}
+    timed = [{"seconds": seconds, "peak_memory_mb": _peak_memory_mb()} for _ in results]
+    for extra, copies in zip(timed, copy_tiles or []):
+        extra["copy_tiles"] = copies
     if len(results) == 1:
-        evaluation = dataclasses.replace(evaluation, **timed)
+        evaluation = dataclasses.replace(evaluation, **timed[0])
     else:
-        evaluation = dataclasses.replace(evaluation, maps={k: dataclasses.replace(e, **timed)
-                                                           for k, e in evaluation.maps.items()})
+        evaluation = dataclasses.replace(evaluation, maps={k: dataclasses.replace(e, **t)
+                                                           for (k, e), t in zip(evaluation.maps.items(), timed)})
     _publish(args, session, results, evaluation)
 
 

@@ -123,13 +123,24 @@ class Session:
             grams[layer] = gram(f[0], w)
         return float(gram_loss(grams, self.targets(1, fp32=True), LAYER_WEIGHTS))
 
-    def synthesize(self, layout: Layout, extent: int, callback: Callback = ignore, seed: int | None = None) -> Tensor:
+    def synthesize(self, layout: Layout, extent: int, callback: Callback = ignore, seed: int | None = None,
+                   closed: bool = False) -> Tensor:
         """Run the configured optimization on any layout; `extent` is the paper's c for the seam init.
-        `seed` seeds the init's noise (default: the options' seed)."""
+        `seed` seeds the init's noise (default: the options' seed). `closed`: the new pixels are a large part
+        of the window and surrounded by known ones (a tileable band, a Wang tile's interior); the region term
+        is then off unless --region-weight sets it.
+
+        Departure, measured: in such layouts the region term makes the new pixels beside the known ones an
+        outlier line (a Wang interior of embark_1: neighbouring-column steps of 11.2 two pixels inside the
+        boundary against the texture's 5.3; 3.9-6.3 without the term, and the blue box outlines around every
+        Wang interior were gone). It exists for windows where the new pixels are a small part, which closed
+        layouts are not."""
         alpha = self.options.alpha if self.options.alpha is not None else paper_alpha(extent)
         stages = [(s, n) for s, n in zip(self.schedule.scales, self.schedule.iterations) if self._usable(s)]
         schedule = dataclasses.replace(self.schedule, scales=tuple(s for s, _ in stages),
                                        iterations=tuple(n for _, n in stages))
+        if closed and self.options.region_weight is None:
+            schedule = dataclasses.replace(schedule, region_weight=0.0)
         try:
             rgb = synthesize(layout, self.targets, self._working, self.compute, schedule, self.options, alpha,
                              callback, self.options.seed if seed is None else seed)
@@ -187,7 +198,7 @@ class Session:
             raise invalid("size", f"{size[0]}x{size[1]}",
                           f"at least the input's {self.material.width}x{self.material.height}")
         return self._one_window(tileable_layout(self.exemplar, spec), callback,
-                                "a tileable texture is made in one window: pass a smaller --size")
+                                "a tileable texture is made in one window: pass a smaller --size", closed=True)
 
     def wang(self, spec: WangSpec = WangSpec(), directory: Path | None = None, resume: bool = False,
              callback: Callback = ignore) -> WangSet:
@@ -217,7 +228,7 @@ class Session:
             if saved is None:
                 t0 = time.perf_counter()
                 callback(TileStarted(index, total, (0, 0, pixels.shape[1], pixels.shape[0])))
-                loss = self._window_synthesis(self.material, min(ew, eh))(
+                loss = self._window_synthesis(self.material, min(ew, eh), closed=True)(
                     pixels, known, ~known, plan.tile_seed(self.options.seed, index))
                 if state is not None:
                     store.save_piece(directory, state, index, pixels)
@@ -255,12 +266,12 @@ class Session:
             tiles.append(piece(pixels, known))
         return WangSet(tuple(tiles), tuple(colours), n, b, time.perf_counter() - start)
 
-    def _one_window(self, placement: Placement, callback: Callback, advice: str) -> Extension:
+    def _one_window(self, placement: Placement, callback: Callback, advice: str, closed: bool = False) -> Extension:
         """Synthesize a layout that fits one window: the memory checked first, the result composed."""
         start = time.perf_counter()
         layout = placement.layout
         self.check_memory(layout.size[1], layout.size[0], advice)
-        rgb = self.synthesize(layout, placement.extent, callback)
+        rgb = self.synthesize(layout, placement.extent, callback, closed=closed)
         x, y, w, h = placement.tile
         tile = rgb[:, y: y + h, x: x + w]
         tile_loss = self.loss(tile, wrap=layout.wrap) if min(w, h) >= self.encoder.min_size else float("nan")
@@ -348,12 +359,12 @@ class Session:
         w, h = (min(s, t + 2 * plan.MARGIN) for s, t in zip(size, tile))
         self.check_memory(w, h, "pass a smaller --tile")
 
-    def _window_synthesis(self, like: Material, extent: int) -> runner.WindowSynthesis:
+    def _window_synthesis(self, like: Material, extent: int, closed: bool = False) -> runner.WindowSynthesis:
         """The function the job loop calls for each window: synthesize its `synth` pixels of stacked
         `pixels` (in `like`'s format) in place, beside the `known` ones; returns the window's fp32 loss."""
         def synthesize(pixels: np.ndarray, known: np.ndarray, synth: np.ndarray, seed: int) -> float:
             layout = Layout(like.rgb_of(pixels), torch.from_numpy(known), torch.from_numpy(synth))
-            rgb = self.synthesize(layout, extent, seed=seed)
+            rgb = self.synthesize(layout, extent, seed=seed, closed=closed)
             like.encode_into(pixels, rgb, synth)
             return self.loss(rgb, layout.valid)
         return synthesize

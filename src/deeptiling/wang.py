@@ -8,7 +8,7 @@ the pixels that touching tiles share are made once and copied into every tile th
 - one **corner block** (2B x 2B, from the exemplar's centre) sits, cut in four, at every tile corner, so
   wherever four tiles meet, the block is whole;
 - each edge colour has an **edge strip** (2B across the edge, tile length + 2B along it): the corner block at
-  both ends, its middle synthesized beside them. A tile takes the half of the strip on its side of the edge,
+  both ends, its middle synthesized beside them (inside a window as deep as a tile). A tile takes the half of the strip on its side of the edge,
   so both tiles along an edge hold the two halves of one strip, which meet as they were synthesized;
 - each tile's **interior** (the tile less its B-pixel border) is synthesized inside the border its four colours
   give, from its own noise (`plan.tile_seed`), so no two tiles are alike inside.
