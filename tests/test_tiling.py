@@ -90,9 +90,9 @@ def test_every_grow_tile_starts_from_its_own_noise(encoder, monkeypatch):
     seeds = []
     synthesize = Session.synthesize
 
-    def spy(self, layout, extent, callback=ignore, seed=None):
+    def spy(self, layout, extent, callback=ignore, seed=None, closed=False):
         seeds.append(seed)
-        return synthesize(self, layout, extent, callback, seed)
+        return synthesize(self, layout, extent, callback, seed, closed)
 
     monkeypatch.setattr(Session, "synthesize", spy)
     Session(stripes(32, 32), dataclasses.replace(TINY, seed=5), encoder=encoder).grow(GrowSpec((64, 64)))
