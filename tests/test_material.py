@@ -125,3 +125,11 @@ def test_a_set_grows_and_fills_as_one_canvas(encoder):
         assert not np.array_equal(pixels[missing], original.texture.pixels[missing])
     with pytest.raises(DeeptilingError, match=r"the image's maps \(color\) are not the exemplar's"):
         s.fill(from_array(material_maps()["color"]), missing)
+
+
+def test_any_subset_of_maps_is_a_set_a_colour_map_is_not_needed(encoder):
+    maps = material_maps()
+    m = Material((make_map(from_array(maps["normal"]), "normal"), make_map(from_array(maps["height"]), "height")))
+    result = Session(m, TINY, encoder=encoder).extend(ExtendSpec("down"))
+    assert [p.shape for p in result.maps] == [(96, 48, 3), (96, 48, 1)]
+    assert np.array_equal(result.maps[1][:48], maps["height"][..., None])
