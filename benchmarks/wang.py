@@ -38,7 +38,7 @@ def main() -> None:
     from deeptiling.encoder import Encoder
     from deeptiling.evaluation import evaluate
     from deeptiling.metrics import copy_between_tiles, grid_seams
-    from deeptiling.wang import BORDER, assemble, atlas_place, random_layout
+    from deeptiling.wang import BORDER, assemble, atlas_grid, atlas_interiors, random_layout
     from deeptiling.weights import load_weights
 
     args.out.mkdir(parents=True, exist_ok=True)
@@ -64,10 +64,9 @@ def main() -> None:
         b = BORDER
         w = evaluate(session, deeptiling.from_array(image), synthesized=everything,
                      seams=grid_seams(cells, None, everything))
-        atlas = assemble(list(tiles.tiles), np.arange(16).reshape(4, 4))
-        copies = copy_between_tiles(deeptiling.from_array(atlas).rgb(),
-                                    [(x * side + b, y * side + b, side - 2 * b, side - 2 * b)
-                                     for x, y in (atlas_place(i, 2) for i in range(16))], np.ones(atlas.shape[:2], bool))
+        atlas = assemble(list(tiles.tiles), atlas_grid(16, 2))
+        copies = copy_between_tiles(deeptiling.from_array(atlas).rgb(), atlas_interiors(16, 2, (side, side), b),
+                                    np.ones(atlas.shape[:2], bool))
         extended = session.extend(ExtendSpec("right"))
         e = evaluate(session, deeptiling.from_array(extended.pixels), extended.original,
                      synthesized=extended.synthesized)

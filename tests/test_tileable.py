@@ -1,6 +1,5 @@
 """Tileable textures: the one optimization on a torus, whose edges touch."""
 
-import dataclasses
 import json
 
 import numpy as np

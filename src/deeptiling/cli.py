@@ -306,11 +306,11 @@ def _run_wang(args: argparse.Namespace) -> int:
 
     from .metrics import grid_seams
     from .session import Session
-    from .wang import assemble, atlas_place, check_layout, random_layout
+    from .wang import assemble, atlas_grid, atlas_interiors, atlas_place, random_layout
 
     spec = build_options(WangSpec, args)
     options = build_options(Options, args)
-    material, _ = _inputs(args, "wang")
+    material, _ = _load_inputs(args)
     folder = Path(args.output) if args.output else _output_path(args, "wang").with_suffix("")
     tw, th = spec.tile or (material.width, material.height)
     n = spec.colors
@@ -320,29 +320,23 @@ def _run_wang(args: argparse.Namespace) -> int:
     where = [folder] if len(material.maps) == 1 else [folder / Path(m.name).stem for m in material.maps]
     if folder.exists() and not folder.is_dir():
         raise InvalidParameter(f"output: {folder} is a file; wang writes a folder of tiles")
-    for place, ext, m in zip(where, suffix, material.maps):  # the largest images: the atlas and the layout
-        probe = place if place.exists() else folder.parent if not folder.exists() else folder
-        side = max(n * n * tw, columns * tw), max(n * n * th, rows * th)
-        lost = formats.check_output(probe / f"atlas{ext}", *side, m.texture.pixels.shape[2], m.texture.pixels.dtype)
-        if lost:
-            print(f"deeptiling: warning: {lost}", file=sys.stderr)
-    _check_report(args)
+    # The largest images it writes, the atlas and the layout, into the folder it makes (and one per map).
+    _check_outputs(args, material, [place / f"atlas{ext}" for place, ext in zip(where, suffix)],
+                   max(n * n * tw, columns * tw), max(n * n * th, rows * th),
+                   new_folders=1 if len(material.maps) == 1 else 2)
     session = Session(material, options)
     state = args.state = Path(args.state) if args.state else folder / ".deeptiling"
     with Progress(args.quiet) as progress:
         result = session.wang(spec, state, args.resume, progress)
     layout = random_layout(n, columns, rows, options.seed)
-    assert check_layout(layout, n)
     names = ["tile_" + "".join(map(str, c)) for c in result.colours]
-    for index, (m, place, ext) in enumerate(zip(material.maps, where, suffix)):
+    per_map = list(zip(*(material.split(t) for t in result.tiles)))  # each map's tiles, in the set's order
+    for m, tiles, place, ext in zip(material.maps, per_map, where, suffix):
         place.mkdir(parents=True, exist_ok=True)
-        tiles = [material.split(t)[index] for t in result.tiles]
         tiles = [to_convention(t, m, args.to_convention) for t in tiles]
         for name, tile in zip(names, tiles):
             formats.save(tile, place / f"{name}{ext}")
-        per_row = n * n
-        atlas = assemble(tiles, np.arange(len(tiles)).reshape(-1, per_row))
-        formats.save(atlas, place / f"atlas{ext}")
+        formats.save(assemble(tiles, atlas_grid(len(tiles), n)), place / f"atlas{ext}")
         if args.layout:
             formats.save(assemble(tiles, layout), place / f"layout{ext}")
     description = {
@@ -361,16 +355,12 @@ def _run_wang(args: argparse.Namespace) -> int:
     if args.report or args.json:  # the layout, scored at every join; copies between the set's own interiors
         from .metrics import copy_between_tiles
 
-        per_map = [[material.split(t)[i] for t in result.tiles] for i in range(len(material.maps))]
-        made = [texture.from_array(assemble(tiles, layout)) for tiles in per_map]
+        made = [texture.from_array(assemble(list(tiles), layout)) for tiles in per_map]
         cells = [(c * tw, r * th, tw, th) for r in range(rows) for c in range(columns)]
         everything = np.ones((rows * th, columns * tw), bool)
-        b = result.border
-        atlas_cells = [(x * tw + b, y * th + b, tw - 2 * b, th - 2 * b)
-                       for x, y in (atlas_place(i, n) for i in range(len(result.tiles)))]
-        copies = [copy_between_tiles(texture.from_array(assemble(tiles, np.arange(len(tiles)).reshape(-1, n * n)))
-                                     .rgb(), atlas_cells, np.ones((n * n * th, n * n * tw), bool))
-                  for tiles in per_map]
+        interiors = atlas_interiors(len(result.tiles), n, (tw, th), result.border)
+        copies = [copy_between_tiles(texture.from_array(assemble(list(tiles), atlas_grid(len(tiles), n))).rgb(),
+                                     interiors, np.ones((n * n * th, n * n * tw), bool)) for tiles in per_map]
         _evaluate_result(args, session, made, everything, result.seconds, copy_tiles=copies,
                          seams=grid_seams(cells, None, everything))
     return EXIT_OK
@@ -385,6 +375,13 @@ def _save_maps(args: argparse.Namespace, material: Material, result, outs: list[
 
 def _inputs(args: argparse.Namespace, what: str) -> tuple[Material, list[Path]]:
     """The input texture or material (INPUT, --material or --maps), and the output path of each map."""
+    material, sources = _load_inputs(args)
+    return material, [_output_path(args, what)] if sources is None else _set_outputs(args, sources, what)
+
+
+def _load_inputs(args: argparse.Namespace) -> tuple[Material, list[Path] | None]:
+    """The input texture or material (INPUT, --material or --maps), and each map's file for a material (None
+    for one INPUT)."""
     spec = build_options(MapSpec, args)
     given = [flag for flag, value in (("INPUT", args.input), ("--material", args.material), ("--maps", args.maps))
              if value]
@@ -392,14 +389,13 @@ def _inputs(args: argparse.Namespace, what: str) -> tuple[Material, list[Path]]:
         raise InvalidParameter(f"input: got {' and '.join(given) or 'none'}, expected one of INPUT, --material "
                                "or --maps")
     if args.input:
-        return Material((load_map(args.input, spec, args.max_pixels),)), [_output_path(args, what)]
+        return Material((load_map(args.input, spec, args.max_pixels),)), None
     if spec.map is not None:
         raise InvalidParameter(f"map: got {spec.map!r} with a material, whose kinds come from the file names or "
                                "--maps; drop --map")
     paths = find_maps(args.material) if args.material else _named_maps(args.maps)
     material = load_material(paths, spec, args.max_pixels)
-    sources = [paths[m.kind] for m in material.maps]
-    return material, _set_outputs(args, sources, what)
+    return material, [paths[m.kind] for m in material.maps]
 
 
 def _named_maps(pairs: list[str]) -> dict[str, Path]:
@@ -445,17 +441,23 @@ def _listed(paths: list[Path]) -> str:
 
 
 def _check_outputs(args: argparse.Namespace, material: Material, outs: list[Path], width: int, height: int,
-                   extra_alpha: bool = False) -> None:
+                   extra_alpha: bool = False, new_folders: int | None = None) -> None:
     """Every file the command will write, checked before any work starts; what an output's format would lose
     is said in one line each (a warning: the user chose the format). `extra_alpha`: a transparent part is
-    added to maps without alpha."""
+    added to maps without alpha. `new_folders`: how many folder levels above each output the command makes
+    just before writing, where missing (default: a material's folder, none for one INPUT); the nearest of them
+    that exists must take them."""
+    levels = (0 if args.input else 1) if new_folders is None else new_folders
     warnings = []
     for m, out in zip(material.maps, outs):
         pixels = m.texture.pixels
         channels = pixels.shape[2] + (extra_alpha and not m.texture.has_alpha)
-        # A material's output folder is made just before writing: its parent must take it.
-        probe = out if args.input or out.parent.exists() else out.parent.parent / out.name
-        warnings.append(formats.check_output(probe, width, height, channels, pixels.dtype))
+        folder = out.parent
+        for _ in range(levels):
+            if folder.exists():
+                break
+            folder = folder.parent
+        warnings.append(formats.check_output(folder / out.name, width, height, channels, pixels.dtype))
     _check_report(args)
     for lost in filter(None, warnings):
         print(f"deeptiling: warning: {lost}", file=sys.stderr)
@@ -480,7 +482,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         check_pair("tile", args.tile, "WIDTHxHEIGHT, positive integers")
     _check_report(args)
     spec = build_options(MapSpec, args)
-    results, _ = _inputs(args, "evaluated")
+    results, _ = _load_inputs(args)
     if len(results.maps) == 1:
         exemplar = Material((load_map(args.exemplar, spec, args.max_pixels, kind=results.maps[0].kind),))
     else:  # the exemplar is a material too: its maps, by kind
@@ -688,7 +690,6 @@ def build_parser() -> Parser:
     evaluate.add_argument("--exemplar", required=True,
                           help=f"the original texture (file or {EXAMPLES_HELP}); for a material, its folder or "
                                "prefix")
-    evaluate.add_argument("-o", "--output", help=argparse.SUPPRESS)
     add_fields(evaluate, MapSpec, only=("map", "normal_convention"))
     evaluate.add_argument("--region", type=_region, metavar="X,Y,W,H",
                           help="where the exemplar sits in the result (default: found by exact match)")

@@ -41,6 +41,18 @@ def atlas_place(index: int, colors: int) -> tuple[int, int]:
     return index % colors**2, index // colors**2
 
 
+def atlas_grid(count: int, colors: int) -> np.ndarray:
+    """The atlas as a layout: tile indices 0..count-1, C^2 to a row (`atlas_place`)."""
+    return np.arange(count).reshape(-1, colors**2)
+
+
+def atlas_interiors(count: int, colors: int, tile: tuple[int, int], border: int) -> list[tuple[int, int, int, int]]:
+    """Each tile's interior in the atlas, (x, y, width, height): the tile less the `border` it shares."""
+    (tw, th), b = tile, border
+    return [(x * tw + b, y * th + b, tw - 2 * b, th - 2 * b)
+            for x, y in (atlas_place(i, colors) for i in range(count))]
+
+
 def random_layout(colors: int, columns: int, rows: int, seed: int) -> np.ndarray:
     """A random valid arrangement, (rows, columns) indices into `complete_set(colors)`: each tile's north colour
     is the south colour of the tile above, its west colour the east colour of the tile to its left; the free
