@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import tempfile
 import time
 from dataclasses import dataclass
@@ -217,25 +218,23 @@ class Session:
         channels, dtype = exemplar.shape[2], exemplar.dtype
         colours = complete_set(n)
         total = 2 * n + len(colours)
-        fingerprint = {"command": "wang", "options": dataclasses.asdict(self.options), "spec": dataclasses.asdict(spec),
-                       "weights": self._weights_digest(), "exemplar": store.digest(exemplar)}
+        fingerprint = self._fingerprint("wang", spec, exemplar=store.digest(exemplar))
         state = store.open_pieces(directory, fingerprint, resume, total) if directory is not None else None
-        pieces: list[np.ndarray] = []
+        synthesize = self._window_synthesis(self.material, min(ew, eh), closed=True)
+        indices = itertools.count()
 
         def piece(pixels: np.ndarray, known: np.ndarray) -> np.ndarray:
-            index = len(pieces)
+            index = next(indices)
             saved = store.saved_piece(directory, state, index) if state is not None else None
-            if saved is None:
-                t0 = time.perf_counter()
-                callback(TileStarted(index, total, (0, 0, pixels.shape[1], pixels.shape[0])))
-                loss = self._window_synthesis(self.material, min(ew, eh), closed=True)(
-                    pixels, known, ~known, plan.tile_seed(self.options.seed, index))
-                if state is not None:
-                    store.save_piece(directory, state, index, pixels)
-                callback(TileFinished(index, total, loss, time.perf_counter() - t0))
-                saved = pixels
-            pieces.append(saved)
-            return saved
+            if saved is not None:
+                return saved
+            t0 = time.perf_counter()
+            callback(TileStarted(index, total, (0, 0, pixels.shape[1], pixels.shape[0])))
+            loss = synthesize(pixels, known, ~known, plan.tile_seed(self.options.seed, index))
+            if state is not None:
+                store.save_piece(directory, state, index, pixels)
+            callback(TileFinished(index, total, loss, time.perf_counter() - t0))
+            return pixels
 
         # An edge strip is the middle 2B of a window `depth` deep across the edge, synthesized around the corner
         # block at both ends: a 2B-deep window alone is too thin for the coarse stages, and came out as noise.
@@ -306,8 +305,7 @@ class Session:
             canvas.write(box, stacked, np.ones((eh, ew), bool))
             return canvas
 
-        fingerprint = {"command": "grow", "options": dataclasses.asdict(self.options), "weights": self._weights_digest(),
-                       "spec": dataclasses.asdict(spec), "exemplar": store.digest(stacked)}
+        fingerprint = self._fingerprint("grow", spec, exemplar=store.digest(stacked))
         return self._tiled(directory, resume, fingerprint, tiles, prepare, box, min(ew, eh), self.material, callback,
                            max_tiles)
 
@@ -347,10 +345,9 @@ class Session:
             canvas.write((0, 0, image.width, image.height), stacked, ~missing)
             return canvas
 
-        fingerprint = {"command": "fill", "options": dataclasses.asdict(self.options), "weights": self._weights_digest(),
-                       "spec": dataclasses.asdict(spec), "image": store.digest(stacked, missing),
-                       "exemplar": store.digest(self.material.pixels,
-                                                 None if self.known is None else self.known.numpy())}
+        fingerprint = self._fingerprint("fill", spec, image=store.digest(stacked, missing),
+                                        exemplar=store.digest(self.material.pixels,
+                                                              None if self.known is None else self.known.numpy()))
         extent = min(self.texture.width, self.texture.height)
         return self._tiled(directory, resume, fingerprint, tiles, prepare, None, extent, image, callback, max_tiles)
 
@@ -368,6 +365,12 @@ class Session:
             like.encode_into(pixels, rgb, synth)
             return self.loss(rgb, layout.valid)
         return synthesize
+
+    def _fingerprint(self, command: str, spec, **inputs: str) -> dict:
+        """What a resumable job must match to be resumed: the command, every option, the spec, the network's
+        weights and the digests of its `inputs`."""
+        return {"command": command, "options": dataclasses.asdict(self.options), "weights": self._weights_digest(),
+                "spec": dataclasses.asdict(spec), **inputs}
 
     def _weights_digest(self) -> str:
         """The network's weights, so a job never resumes with other weights than it started with."""
