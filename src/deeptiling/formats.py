@@ -123,9 +123,10 @@ def fit(pixels: np.ndarray, path: str | os.PathLike) -> np.ndarray:
             out = np.rint(unit * np.iinfo(target).max).astype(target)
     channels = _fitted_channels(out.shape[2], cap)
     if channels != out.shape[2]:
-        colour = out[..., :3] if out.shape[2] >= 3 else out[..., :1]
-        out = colour[..., :1] if channels == 1 else np.repeat(colour, 3, axis=2) if colour.shape[2] == 1 \
-            and channels == 3 else colour
+        colour = out[..., :3] if out.shape[2] >= 3 else out[..., :1]  # any alpha dropped
+        if channels == 3 and colour.shape[2] == 1:
+            colour = np.repeat(colour, 3, axis=2)
+        out = colour[..., :channels]
     return np.ascontiguousarray(out)
 
 

@@ -94,9 +94,12 @@ def flip_green(pixels: np.ndarray, texture: Texture) -> np.ndarray:
     """A normal map's pixels in the other convention (OpenGL y up, DirectX y down): the green channel
     mirrored about its middle, exact for integers (g -> max - g)."""
     out = pixels.copy()
-    low, high = texture.value_range if pixels.dtype.kind == "f" else (0, np.iinfo(pixels.dtype).max)
-    out[..., 1] = (high + low) - pixels[..., 1] if pixels.dtype.kind != "f" else \
-        (np.float32(high + low) - pixels[..., 1].astype(np.float32)).astype(pixels.dtype)
+    green = pixels[..., 1]
+    if pixels.dtype.kind == "f":
+        low, high = texture.value_range
+        out[..., 1] = (np.float32(low + high) - green.astype(np.float32)).astype(pixels.dtype)
+    else:
+        out[..., 1] = np.iinfo(pixels.dtype).max - green
     return out
 
 
