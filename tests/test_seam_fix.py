@@ -12,8 +12,10 @@ from deeptiling.evaluation import evaluate
 from deeptiling.layouts import extend_layout
 from deeptiling.metrics import Seam, seam_score
 from deeptiling.poisson import seam_correction
-from deeptiling.statistics import gram, gram_loss, layer_position_weights
-from deeptiling.synthesis import LAYER_WEIGHTS, RANGE_PENALTY, Layout, Objective, upsample_synthesized
+from deeptiling.initialization import mirror_source
+from deeptiling.statistics import fade_in, gram, gram_loss, layer_position_weights
+from deeptiling.synthesis import (LAYER_WEIGHTS, RANGE_PENALTY, REGION_FADE, Layout, Objective,
+                                  upsample_synthesized)
 from test_metrics import smooth_field
 
 
@@ -109,9 +111,26 @@ def test_region_term_adds_the_new_pixels_own_statistics(encoder):
     both = Objective(layout, s.targets(1), encoder, s.compute, region_weight=2.0)
     image = paper.image(free)[None]
     features = encoder(image, tuple(LAYER_WEIGHTS))
-    region = {k: gram(v[0], layer_position_weights(layout.synth, encoder.stride(k))) for k, v in features.items()}
+    region = {k: gram(v[0], region_weights(layout, encoder.stride(k))) for k, v in features.items()}
     expected = paper(free) + 2.0 * gram_loss(region, s.targets(1), LAYER_WEIGHTS)
     assert both(free).item() == pytest.approx(expected.item(), rel=1e-5)
+
+
+def region_weights(layout: Layout, stride: int) -> torch.Tensor:
+    """The region term's weights at a layer, by hand: its wholly synthesized cells, each weighted by the mean
+    over the cell of min(1, distance to the nearest known pixel / REGION_FADE)."""
+    fade = fade_in(layout.known, REGION_FADE)
+    return layer_position_weights(layout.synth, stride) * torch.nn.functional.avg_pool2d(fade[None, None], stride)[0, 0]
+
+
+def test_the_region_term_fades_in_from_the_known_pixels():
+    known = torch.zeros(3, 12, dtype=torch.bool)
+    known[:, :2] = True
+    fade = fade_in(known, 4.0)
+    assert fade[0].tolist() == [0, 0, 0.25, 0.5, 0.75, 1, 1, 1, 1, 1, 1, 1]  # 1 px from the seam: 1/4
+    assert torch.equal(fade_in(torch.zeros(3, 4, dtype=torch.bool), 4.0), torch.ones(3, 4))
+    # On a torus the known pixels also reach across the right edge: 1 px away there.
+    assert fade_in(known, 4.0, wrap=True)[0].tolist() == [0, 0, 0.25, 0.5, 0.75, 1, 1, 1, 1, 0.75, 0.5, 0.25]
 
 
 def test_the_cropped_objective_is_the_whole_canvas_objective(encoder):
@@ -128,14 +147,32 @@ def test_the_cropped_objective_is_the_whole_canvas_objective(encoder):
     free = torch.rand(3, 48, 320, requires_grad=True)
     loss = objective(free)
     loss.backward()
-    # By hand: the whole canvas through the network, each statistic over its valid (or synthesized) cells.
+    # By hand: the whole canvas through the network, the pixels neither known nor synthesized mirrored from
+    # the valid ones, each statistic over its valid (or synthesized) cells.
     reference = free.detach().clone().requires_grad_(True)
     image = torch.where(layout.synth, reference.clamp(0, 1), canvas)
+    source, _ = mirror_source(layout.valid)
+    image = torch.where(layout.valid, image, image.flatten(1)[:, source].view_as(image))
     features = encoder(image[None], tuple(LAYER_WEIGHTS))
     merged = {k: gram(v[0], layer_position_weights(layout.valid, encoder.stride(k))) for k, v in features.items()}
-    region = {k: gram(v[0], layer_position_weights(layout.synth, encoder.stride(k))) for k, v in features.items()}
+    region = {k: gram(v[0], region_weights(layout, encoder.stride(k))) for k, v in features.items()}
     expected = (gram_loss(merged, s.targets(1), LAYER_WEIGHTS) + 0.5 * gram_loss(region, s.targets(1), LAYER_WEIGHTS)
                 + objective.range_penalty(reference))
     expected.backward()
     assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
     assert torch.allclose(free.grad, reference.grad, rtol=1e-4, atol=1e-9)
+
+
+def test_pixels_neither_known_nor_synthesized_mirror_the_new_ones(encoder):
+    # Known columns 0-1, new 2-33, then two columns outside the valid region (a tile still to come).
+    known = torch.zeros(32, 36, dtype=torch.bool)
+    known[:, :2] = True
+    synth = torch.zeros_like(known)
+    synth[:, 2:34] = True
+    s = Session(stripes(32, 32), TINY, encoder=encoder)
+    objective = Objective(Layout(torch.zeros(3, 32, 36), known, synth), s.targets(1), encoder, s.compute)
+    free = torch.rand(3, 32, 36)
+    image = objective.image(free)
+    # By hand, the mirror about the valid region's edge: column 34 is column 33's, column 35 column 32's.
+    assert torch.equal(image[:, :, 34], free[:, :, 33]) and torch.equal(image[:, :, 35], free[:, :, 32])
+    assert torch.equal(image[:, :, 2:34], free[:, :, 2:34]) and not image[:, :, :2].any()

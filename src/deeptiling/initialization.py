@@ -39,6 +39,13 @@ def mirror_about_known(canvas: Tensor, known: Tensor, wrap: bool = False) -> tup
         h, w = known.shape
         mirrored, j = mirror_about_known(canvas.repeat(1, 3, 3), known.repeat(3, 3))
         return mirrored[:, h: 2 * h, w: 2 * w], j[h: 2 * h, w: 2 * w]
+    source, d = mirror_source(known)
+    return canvas.flatten(1)[:, source].view_as(canvas), torch.from_numpy(np.maximum(d - 1, 0)).float()
+
+
+def mirror_source(known: Tensor) -> tuple[Tensor, np.ndarray]:
+    """For every pixel of `known` (H, W), the flat index of the known pixel `mirror_about_known` takes it from
+    (itself where known), and its distance d to the nearest known pixel (0 where known)."""
     unknown = (~known).numpy()
     d, (qy, qx) = ndimage.distance_transform_edt(unknown, return_indices=True)
     h, w = unknown.shape
@@ -47,9 +54,7 @@ def mirror_about_known(canvas: Tensor, known: Tensor, wrap: bool = False) -> tup
     my = np.clip(np.rint(qy - (py - qy) * shrink), 0, h - 1).astype(np.int64)
     mx = np.clip(np.rint(qx - (px - qx) * shrink), 0, w - 1).astype(np.int64)
     # Index through the nearest known pixel, so a mirror point that lands in the unknown region is still defined.
-    src_y, src_x = qy[my, mx], qx[my, mx]
-    mirrored = canvas[:, torch.from_numpy(src_y), torch.from_numpy(src_x)]
-    return mirrored, torch.from_numpy(np.maximum(d - 1, 0)).float()
+    return torch.from_numpy(qy[my, mx] * w + qx[my, mx]), d
 
 
 def seam_init(canvas: Tensor, known: Tensor, alpha: float, generator: torch.Generator, wrap: bool = False) -> Tensor:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from scipy import ndimage
 from torch import Tensor
 
 # The paper's layers and weights: "layer1" (relu1_1), pool1..pool4, 1/5 each.
@@ -35,17 +36,33 @@ def feature_rows(features: Tensor) -> Tensor:
 
 
 def gram_of_parts(rows: Tensor, parts: Tensor, region: Tensor, constant: Tensor | None = None,
-                  constant_count: int = 0) -> tuple[Tensor, Tensor]:
+                  constant_count: int = 0, region_weights: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """eq. (1) over several position sets at once, as `gram` with 0/1 weights: the Gram of the positions
     `parts | region` (plus, if given, `constant`, the sum of outer products of `constant_count` positions
-    computed elsewhere) and the Gram of the `region` positions alone. `parts` and `region` are disjoint
-    index tensors into `rows` (N, C); each outer product is summed once."""
+    computed elsewhere) and the Gram of the `region` positions alone, weighted by `region_weights` if given
+    (as `gram`'s weights). `parts` and `region` are disjoint index tensors into `rows` (N, C); each outer
+    product is summed once."""
     a, b = rows[region], rows[parts]
     region_sum = a.T @ a
     whole = region_sum + b.T @ b
     if constant is not None:
         whole = whole + constant
-    return whole / max(len(a) + len(b) + constant_count, 1), region_sum / max(len(a), 1)
+    whole = whole / max(len(a) + len(b) + constant_count, 1)
+    if region_weights is None:
+        return whole, region_sum / max(len(a), 1)
+    return whole, (a * region_weights[:, None]).T @ a / region_weights.sum().clamp_min(1e-12)
+
+
+def fade_in(known: Tensor, distance: float, wrap: bool = False) -> Tensor:
+    """min(1, d / `distance`) per pixel of `known` (H, W), with d the Euclidean distance to the nearest known
+    pixel (on a torus with `wrap`); all ones where nothing is known. 0 on known pixels."""
+    if not known.any():
+        return torch.ones(known.shape)
+    if wrap:
+        h, w = known.shape
+        return fade_in(known.repeat(3, 3), distance)[h: 2 * h, w: 2 * w]
+    d = torch.from_numpy(ndimage.distance_transform_edt((~known).numpy())).float()
+    return (d / distance).clamp(max=1)
 
 
 def reached(mask: Tensor, halo: int, stride: int) -> Tensor:

@@ -15,10 +15,10 @@ from .config import Options, Schedule
 from .encoder import Encoder
 from .events import Callback, StageStarted, Step
 from .hardware import Compute
-from .initialization import noise_init, seam_init
+from .initialization import mirror_source, noise_init, seam_init
 from .poisson import SEAM_DECAY, seam_correction
 from .spectrum import spectrum_loss, spectrum_view
-from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, feature_rows, gram_loss, gram_of_parts,
+from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, fade_in, feature_rows, gram_loss, gram_of_parts,
                          layer_position_weights, reached)
 
 LAYER_WEIGHTS = dict(zip(PAPER_LAYERS, PAPER_WEIGHTS))
@@ -28,6 +28,11 @@ LBFGS_HISTORY = 50
 # against 5.7%), but raised the median swd of the ten shared textures by a quarter, and the coloured lines along
 # grown tiles stayed: they come from elsewhere.
 RANGE_PENALTY = 1.0
+# Pixels over which the region term fades in from the known pixels (`Objective`). Extending a 128 px gravel
+# crop by 128 px, raw (before the seam correction), the neighbouring-column steps 1..4 px inside the tile over
+# the exemplar's mean were 1.8, 1.7, 1.2, 1.3 with a hard edge; 0.6, 0.7, 1.3, 0.8 fading over 4 px; 0.5, 0.8,
+# 0.8, 0.5 over 8; 0.6, 1.1, 1.0, 0.8 over 16 (the exemplar's own last columns: 1.1-1.3).
+REGION_FADE = 8.0
 
 
 @dataclass(frozen=True)
@@ -135,6 +140,18 @@ class Objective:
         device = compute.device
         self.canvas = layout.canvas.to(device)
         self.synth = layout.synth.to(device)
+        # Pixels neither known nor synthesized (a grown tile's window reaching into tiles still to come) are
+        # never scored, but the convolutions beside the valid pixels see them. They mirror the valid pixels
+        # about the valid region's boundary at every evaluation, as the encoder's reflect padding does at the
+        # canvas's edge. Before, they held the init's noise, which the new pixels beside it were optimized
+        # against: the lines and coloured fringes along the borders of grown tiles. (On a torus every pixel is
+        # valid in the layouts this project makes; there they are left as they are.)
+        self.outside = None
+        moving = layout.synth  # the pixels the free variable reaches
+        if not layout.wrap and layout.valid.any() and not bool(layout.valid.all()):
+            source, _ = mirror_source(layout.valid)
+            self.outside = ((~layout.valid).to(device), source.to(device))
+            moving = layout.synth | layout.synth.flatten()[source].view_as(layout.synth)
         # Only the crop that the synthesized pixels reach is forwarded (exact: see `receptive_crop`); the
         # positions whose receptive field holds no synthesized pixel never change, so their outer products are
         # summed once (`constant`). The rest, as index tensors into the crop's feature rows: cells wholly valid
@@ -142,26 +159,33 @@ class Objective:
         deepest = max(LAYER_WEIGHTS, key=encoder.names.index)
         # On a torus every position may see a synthesized pixel through the wrap: no crop.
         self.crop = (0, layout.size[0], 0, layout.size[1]) if layout.wrap else receptive_crop(
-            layout.synth, encoder.stride(deepest) + 2 * encoder.halo(deepest), encoder.stride(deepest))
+            moving, encoder.stride(deepest) + 2 * encoder.halo(deepest), encoder.stride(deepest))
         y0, y1, x0, x1 = self.crop
         static = None
         if (y1 - y0, x1 - x0) != layout.size:
             with torch.no_grad():
-                static = encoder(self._prepared(self.canvas), tuple(LAYER_WEIGHTS))
-        self.rest, self.region, self.constant, self.constant_count = {}, {}, {}, {}
+                static = encoder(self._prepared(self.image(self.canvas)), tuple(LAYER_WEIGHTS))
+        # Departure (seam line): the region term's positions fade in over REGION_FADE pixels from the known
+        # ones. With a hard edge at the seam, the first columns inside it came out an outlier band, and the
+        # seam correction put the cut between them: the line one pixel inside every seam.
+        fade = fade_in(layout.known, REGION_FADE, layout.wrap)
+        self.rest, self.region, self.region_weights, self.constant, self.constant_count = {}, {}, {}, {}, {}
         for layer in LAYER_WEIGHTS:
             stride = encoder.stride(layer)
             valid = layer_position_weights(layout.valid, stride) > 0
             region = layer_position_weights(layout.synth, stride) > 0
-            moving = valid if static is None else reached(layout.synth, encoder.halo(layer), stride) & valid
-            fixed = (valid & ~moving).flatten()
+            changing = valid if static is None else reached(moving, encoder.halo(layer), stride) & valid
+            fixed = (valid & ~changing).flatten()
             self.constant_count[layer] = int(fixed.sum())
             if static is not None and self.constant_count[layer]:
                 rows = feature_rows(static[layer][0])[fixed.to(device)]
                 self.constant[layer] = rows.T @ rows
             cells = (slice(y0 // stride, y1 // stride), slice(x0 // stride, x1 // stride))
-            self.rest[layer] = (moving & ~region)[cells].flatten().nonzero()[:, 0].to(device)
-            self.region[layer] = region[cells].flatten().nonzero()[:, 0].to(device)
+            self.rest[layer] = (changing & ~region)[cells].flatten().nonzero()[:, 0].to(device)
+            self.region[layer] = region[cells].flatten().nonzero()[:, 0]
+            self.region_weights[layer] = F.avg_pool2d(fade[None, None], stride)[0, 0][cells].flatten()[
+                self.region[layer]].to(device)
+            self.region[layer] = self.region[layer].to(device)
         # Departure: the paper matches the merged image's statistics only. Where the new pixels are a small
         # part of the window (fills, grown tiles with context on several sides) that term barely sees them,
         # so a second term matches the statistics of the synthesized positions alone, at the layers where
@@ -175,7 +199,11 @@ class Objective:
         objective, so the loss is that of an image that can be saved: unconstrained L-BFGS left 12% of the
         pixels out of range, and clipping them afterwards raised the loss 20-fold.
         """
-        return torch.where(self.synth, free.clamp(0, 1), self.canvas)
+        image = torch.where(self.synth, free.clamp(0, 1), self.canvas)
+        if self.outside is None:
+            return image
+        outside, source = self.outside
+        return torch.where(outside, image.flatten(1)[:, source].view_as(image), image)
 
     def range_penalty(self, free: Tensor) -> Tensor:
         """Mean squared excess of the free pixels beyond [0, 1]. The clamp in `image` passes no gradient to a
@@ -196,7 +224,7 @@ class Objective:
         for layer in LAYER_WEIGHTS:
             grams[layer], region[layer] = gram_of_parts(
                 feature_rows(features[layer][0]), self.rest[layer], self.region[layer],
-                self.constant.get(layer), self.constant_count[layer])
+                self.constant.get(layer), self.constant_count[layer], self.region_weights[layer])
         loss = gram_loss(grams, self.targets, LAYER_WEIGHTS)
         if self.region_layers:
             loss = loss + self.region_weight * gram_loss(
@@ -254,8 +282,8 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
             free = initial(stage, options.init, alpha * scale, generator)
         else:
             free = upsample_synthesized(current, previous.synth, stage.size, layout.wrap)
-        # Pixels outside the valid region are never scored, but the 3x3 convolutions next to it see them:
-        # they hold the init's mirror and noise (or the coarser stage's result), not black.
+        # Pixels outside the valid region are never scored; the objective mirrors the valid ones into them
+        # (on a torus they keep the init's mirror and noise, or the coarser stage's result), never black.
         stage = Layout(torch.where(stage.valid, stage.canvas, free.cpu()), stage.known, stage.synth, layout.wrap)
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
         objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight,
