@@ -124,6 +124,9 @@ def summarize(rows: list[list[str]], runs: list[tuple[str, str, dict]], columns:
         print(f"\nfix {fix}: seam mean over textures and directions "
               f"{statistics.mean(v for vs in per_texture.values() for v in vs):.2f}; worst texture {worst} "
               f"{statistics.mean(per_texture[worst]):.2f}", end="")
+        worst_run = max(runs, key=lambda run: run[2][f"seam_{fix}"])
+        print(f"; over every run: median {statistics.median(r[f'seam_{fix}'] for _, _, r in runs):.2f}, worst "
+              f"{worst_run[2][f'seam_{fix}']:.2f} ({worst_run[0]} {worst_run[1]})", end="")
     gram = statistics.median(r["gram_on"] / r["gram_off"] for _, _, r in runs)
     swd = statistics.median(r["swd_on"] / r["swd_off"] for _, _, r in runs)
     print(f"\nmedian ratios on/off: gram {gram:.3f}, swd {swd:.3f}")

@@ -108,19 +108,22 @@ def test_region_term_adds_the_new_pixels_own_statistics(encoder):
     s = Session(stripes(32, 32), TINY, encoder=encoder)
     free = torch.rand(3, 32, 64)
     paper = Objective(layout, s.targets(1), encoder, s.compute, region_weight=0.0)
-    both = Objective(layout, s.targets(1), encoder, s.compute, region_weight=2.0)
     image = paper.image(free)[None]
     features = encoder(image, tuple(LAYER_WEIGHTS))
-    region = {k: gram(v[0], region_weights(layout, encoder.stride(k))) for k, v in features.items()}
-    expected = paper(free) + 2.0 * gram_loss(region, s.targets(1), LAYER_WEIGHTS)
-    assert both(free).item() == pytest.approx(expected.item(), rel=1e-5)
+    for fade in (0.0, REGION_FADE):  # a hard edge at the seam, and the fade of grow and fill windows
+        both = Objective(layout, s.targets(1), encoder, s.compute, region_weight=2.0, region_fade=fade)
+        region = {k: gram(v[0], region_weights(layout, encoder.stride(k), fade)) for k, v in features.items()}
+        expected = paper(free) + 2.0 * gram_loss(region, s.targets(1), LAYER_WEIGHTS)
+        assert both(free).item() == pytest.approx(expected.item(), rel=1e-5)
 
 
-def region_weights(layout: Layout, stride: int) -> torch.Tensor:
-    """The region term's weights at a layer, by hand: its wholly synthesized cells, each weighted by the mean
-    over the cell of min(1, distance to the nearest known pixel / REGION_FADE)."""
-    fade = fade_in(layout.known, REGION_FADE)
-    return layer_position_weights(layout.synth, stride) * torch.nn.functional.avg_pool2d(fade[None, None], stride)[0, 0]
+def region_weights(layout: Layout, stride: int, fade: float) -> torch.Tensor:
+    """The region term's weights at a layer, by hand: its wholly synthesized cells, each weighted (for a
+    `fade` > 0) by the mean over the cell of min(1, distance to the nearest known pixel / fade)."""
+    cells = layer_position_weights(layout.synth, stride)
+    if fade == 0:
+        return cells
+    return cells * torch.nn.functional.avg_pool2d(fade_in(layout.known, fade)[None, None], stride)[0, 0]
 
 
 def test_the_region_term_fades_in_from_the_known_pixels():
@@ -142,7 +145,7 @@ def test_the_cropped_objective_is_the_whole_canvas_objective(encoder):
     synth[40:] = False  # and a few pixels neither known nor synthesized
     layout = Layout(canvas, known, synth)
     s = Session(ex, TINY, encoder=encoder)
-    objective = Objective(layout, s.targets(1), encoder, s.compute, region_weight=0.5)
+    objective = Objective(layout, s.targets(1), encoder, s.compute, region_weight=0.5, region_fade=REGION_FADE)
     assert objective.crop == (0, 48, 160, 320) and objective.constant_count["pool4"] > 0
     free = torch.rand(3, 48, 320, requires_grad=True)
     loss = objective(free)
@@ -155,7 +158,7 @@ def test_the_cropped_objective_is_the_whole_canvas_objective(encoder):
     image = torch.where(layout.valid, image, image.flatten(1)[:, source].view_as(image))
     features = encoder(image[None], tuple(LAYER_WEIGHTS))
     merged = {k: gram(v[0], layer_position_weights(layout.valid, encoder.stride(k))) for k, v in features.items()}
-    region = {k: gram(v[0], region_weights(layout, encoder.stride(k))) for k, v in features.items()}
+    region = {k: gram(v[0], region_weights(layout, encoder.stride(k), REGION_FADE)) for k, v in features.items()}
     expected = (gram_loss(merged, s.targets(1), LAYER_WEIGHTS) + 0.5 * gram_loss(region, s.targets(1), LAYER_WEIGHTS)
                 + objective.range_penalty(reference))
     expected.backward()

@@ -90,9 +90,9 @@ def test_every_grow_tile_starts_from_its_own_noise(encoder, monkeypatch):
     seeds = []
     synthesize = Session.synthesize
 
-    def spy(self, layout, extent, callback=ignore, seed=None, closed=False):
+    def spy(self, layout, extent, callback=ignore, seed=None, **kwargs):
         seeds.append(seed)
-        return synthesize(self, layout, extent, callback, seed, closed)
+        return synthesize(self, layout, extent, callback, seed, **kwargs)
 
     monkeypatch.setattr(Session, "synthesize", spy)
     Session(stripes(32, 32), dataclasses.replace(TINY, seed=5), encoder=encoder).grow(GrowSpec((64, 64)))
@@ -337,3 +337,25 @@ def test_fill_learns_only_from_features_whose_receptive_field_is_known(encoder):
     # pool4's receptive field (124 px) reaches the hole from every 16 px cell of this 64 px image: it falls back
     # to the cells that are wholly known themselves.
     assert not torch.allclose(clean["pool4"], dirty["pool4"])
+
+
+def test_grow_and_fill_windows_fade_the_region_term_in_and_extend_does_not(encoder, monkeypatch):
+    from deeptiling import ExtendSpec, from_array
+    from deeptiling.synthesis import REGION_FADE
+
+    seen = []
+
+    def record(layout, targets, network, compute, schedule, *rest):
+        seen.append(schedule.region_fade)
+        return layout.canvas
+
+    monkeypatch.setattr("deeptiling.session.synthesize", record)
+    image = stripes(32, 32)
+    Session(image, TINY, encoder=encoder).grow(GrowSpec((64, 32)))
+    missing = np.zeros((32, 32), bool)
+    missing[8:24, 8:24] = True
+    Session(image, TINY, encoder=encoder).fill(from_array(image), missing)
+    assert seen and set(seen) == {REGION_FADE}
+    seen.clear()
+    Session(image, TINY, encoder=encoder).extend(ExtendSpec())
+    assert seen == [0.0]

@@ -47,6 +47,7 @@ class Schedule:
     scales: tuple[int, ...] = option((4, 2, 1), "downsampling factor of each stage, coarse to fine")
     iterations: tuple[int, ...] = option((120, 80, 32), "optimizer iterations of each stage")
     region_weight: float = option(1.0, "weight of matching the new pixels' own statistics (0: the paper's)")
+    region_fade: float = option(0.0, "pixels over which that term fades in from the known pixels (0: a hard edge)")
     seam_correction: bool = option(True, "remove the cut at each seam in the gradient domain")
 
     def __post_init__(self):

@@ -24,7 +24,8 @@ from .layouts import Box, Placement, extend_layout, tileable_layout
 from .statistics import gram, gram_loss, layer_position_weights, reached
 from .metrics import centre_crop
 from .spectrum import automatic_weight, modulus, spectrum_view
-from .synthesis import LAYER_WEIGHTS, Layout, SpectrumTerm, covered, downsample, synthesize, synthesized_box
+from .synthesis import (LAYER_WEIGHTS, REGION_FADE, Layout, SpectrumTerm, covered, downsample, synthesize,
+                        synthesized_box)
 from .material import Map, Material, as_material
 from .texture import Texture
 from .wang import BORDER, WangSet, complete_set
@@ -131,11 +132,12 @@ class Session:
         return float(gram_loss(grams, self.targets(1, fp32=True), LAYER_WEIGHTS))
 
     def synthesize(self, layout: Layout, extent: int, callback: Callback = ignore, seed: int | None = None,
-                   closed: bool = False) -> Tensor:
+                   closed: bool = False, tiled: bool = False) -> Tensor:
         """Run the configured optimization on any layout; `extent` is the paper's c for the seam init.
         `seed` seeds the init's noise (default: the options' seed). `closed`: the new pixels are a large part
         of the window and surrounded by known ones (a tileable band, a Wang tile's interior); the region term
-        is then off unless --region-weight sets it.
+        is then off unless --region-weight sets it. `tiled`: the window of a grow or fill tile, where the
+        region term fades in from the known pixels (`synthesis.REGION_FADE`).
 
         Departure, measured: in such layouts the region term makes the new pixels beside the known ones an
         outlier line (a Wang interior of embark_1: neighbouring-column steps of 11.2 two pixels inside the
@@ -148,6 +150,8 @@ class Session:
                                        iterations=tuple(n for _, n in stages))
         if closed and self.options.region_weight is None:
             schedule = dataclasses.replace(schedule, region_weight=0.0)
+        if tiled:
+            schedule = dataclasses.replace(schedule, region_fade=REGION_FADE)
         try:
             rgb = synthesize(layout, self.targets, self._working, self.compute, schedule, self.options, alpha,
                              callback, self.options.seed if seed is None else seed, self._spectrum)
@@ -445,7 +449,7 @@ class Windows:
             self._session = Session(self.exemplar, self.options, self.encoder, self.known)
         session = self._session
         layout = Layout(self.like.rgb_of(pixels), torch.from_numpy(known), torch.from_numpy(synth))
-        rgb = session.synthesize(layout, self.extent, callback, seed=seed, closed=self.closed)
+        rgb = session.synthesize(layout, self.extent, callback, seed=seed, closed=self.closed, tiled=True)
         self.like.encode_into(pixels, rgb, synth)
         return session.loss(rgb, layout.valid)
 

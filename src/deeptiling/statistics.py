@@ -35,22 +35,21 @@ def feature_rows(features: Tensor) -> Tensor:
     return features.permute(1, 2, 0).reshape(-1, features.shape[0]).float()
 
 
-def gram_of_parts(rows: Tensor, parts: Tensor, region: Tensor, constant: Tensor | None = None,
-                  constant_count: int = 0, region_weights: Tensor | None = None) -> tuple[Tensor, Tensor]:
-    """eq. (1) over several position sets at once, as `gram` with 0/1 weights: the Gram of the positions
-    `parts | region` (plus, if given, `constant`, the sum of outer products of `constant_count` positions
-    computed elsewhere) and the Gram of the `region` positions alone, weighted by `region_weights` if given
-    (as `gram`'s weights). `parts` and `region` are disjoint index tensors into `rows` (N, C); each outer
-    product is summed once."""
-    a, b = rows[region], rows[parts]
-    region_sum = a.T @ a
-    whole = region_sum + b.T @ b
+def gram_of_parts(rows: Tensor, parts: Tensor, region: Tensor, fading: Tensor, fading_weights: Tensor,
+                  constant: Tensor | None = None, constant_count: int = 0) -> tuple[Tensor, Tensor]:
+    """eq. (1) over several position sets at once, as `gram` with weights: the Gram of the positions
+    `parts | region | fading` (plus, if given, `constant`, the sum of outer products of `constant_count`
+    positions computed elsewhere), and the Gram of the new region alone: its `region` positions with weight 1,
+    its `fading` ones with `fading_weights`. The three are disjoint index tensors into `rows` (N, C); each
+    outer product is summed once, and the weighted one only over the few fading positions."""
+    a, f, b = rows[region], rows[fading], rows[parts]
+    region_sum, fading_sum = a.T @ a, f.T @ f
+    whole = region_sum + fading_sum + b.T @ b
     if constant is not None:
         whole = whole + constant
-    whole = whole / max(len(a) + len(b) + constant_count, 1)
-    if region_weights is None:
-        return whole, region_sum / max(len(a), 1)
-    return whole, (a * region_weights[:, None]).T @ a / region_weights.sum().clamp_min(1e-12)
+    whole = whole / max(len(a) + len(f) + len(b) + constant_count, 1)
+    own = (region_sum + (f * fading_weights[:, None]).T @ f) / (len(a) + fading_weights.sum()).clamp_min(1e-12)
+    return whole, own
 
 
 def fade_in(known: Tensor, distance: float, wrap: bool = False) -> Tensor:

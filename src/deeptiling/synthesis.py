@@ -28,10 +28,14 @@ LBFGS_HISTORY = 50
 # against 5.7%), but raised the median swd of the ten shared textures by a quarter, and the coloured lines along
 # grown tiles stayed: they come from elsewhere.
 RANGE_PENALTY = 1.0
-# Pixels over which the region term fades in from the known pixels (`Objective`). Extending a 128 px gravel
-# crop by 128 px, raw (before the seam correction), the neighbouring-column steps 1..4 px inside the tile over
-# the exemplar's mean were 1.8, 1.7, 1.2, 1.3 with a hard edge; 0.6, 0.7, 1.3, 0.8 fading over 4 px; 0.5, 0.8,
-# 0.8, 0.5 over 8; 0.6, 1.1, 1.0, 0.8 over 16 (the exemplar's own last columns: 1.1-1.3).
+# Pixels over which the region term fades in from the known pixels in grow and fill windows
+# (`Schedule.region_fade`). With a hard edge at the seam the first columns inside it came out an outlier band,
+# and the seam correction put the cut between them: the line one or two pixels inside every tile border.
+# Extending a 128 px gravel crop by 128 px, raw (before the seam correction), the neighbouring-column steps
+# 1..4 px inside the tile over the exemplar's mean were 1.8, 1.7, 1.2, 1.3 with a hard edge; 0.6, 0.7, 1.3,
+# 0.8 fading over 4 px; 0.5, 0.8, 0.8, 0.5 over 8; 0.6, 1.1, 1.0, 0.8 over 16 (the exemplar's own last
+# columns: 1.1-1.3). Extending 256 px crops it did not lower the seams and raised the median gram 1.7x
+# (docs/benchmarks.md), so extend keeps the hard edge.
 REGION_FADE = 8.0
 
 
@@ -127,7 +131,8 @@ class Objective:
     """Eq. (2) of a layout's canvas, with the synthesized pixels as the free variable."""
 
     def __init__(self, layout: Layout, targets: dict[str, Tensor], encoder: Encoder, compute: Compute,
-                 region_weight: float = 0.0, spectrum: SpectrumTerm | None = None):
+                 region_weight: float = 0.0, spectrum: SpectrumTerm | None = None,
+                 region_fade: float = 0.0):
         self.layout = layout
         self.region_weight = region_weight
         # Departure (regular textures): Liu et al.'s spectrum term on the new tile, weighted by how regular
@@ -165,11 +170,11 @@ class Objective:
         if (y1 - y0, x1 - x0) != layout.size:
             with torch.no_grad():
                 static = encoder(self._prepared(self.image(self.canvas)), tuple(LAYER_WEIGHTS))
-        # Departure (seam line): the region term's positions fade in over REGION_FADE pixels from the known
-        # ones. With a hard edge at the seam, the first columns inside it came out an outlier band, and the
-        # seam correction put the cut between them: the line one pixel inside every seam.
-        fade = fade_in(layout.known, REGION_FADE, layout.wrap)
-        self.rest, self.region, self.region_weights, self.constant, self.constant_count = {}, {}, {}, {}, {}
+        # Departure (seam line): with `region_fade` the region term's positions fade in over that many pixels
+        # from the known ones (`Schedule.region_fade`); 0 is a hard edge at the seam.
+        fade = fade_in(layout.known, region_fade, layout.wrap) if region_fade > 0 else torch.ones(layout.size)
+        self.rest, self.region, self.constant, self.constant_count = {}, {}, {}, {}
+        self.fading, self.fading_weights = {}, {}
         for layer in LAYER_WEIGHTS:
             stride = encoder.stride(layer)
             valid = layer_position_weights(layout.valid, stride) > 0
@@ -182,15 +187,18 @@ class Objective:
                 self.constant[layer] = rows.T @ rows
             cells = (slice(y0 // stride, y1 // stride), slice(x0 // stride, x1 // stride))
             self.rest[layer] = (changing & ~region)[cells].flatten().nonzero()[:, 0].to(device)
-            self.region[layer] = region[cells].flatten().nonzero()[:, 0]
-            self.region_weights[layer] = F.avg_pool2d(fade[None, None], stride)[0, 0][cells].flatten()[
-                self.region[layer]].to(device)
-            self.region[layer] = self.region[layer].to(device)
+            weights = F.avg_pool2d(fade[None, None], stride)[0, 0][cells].flatten()
+            cells_in = region[cells].flatten()
+            full = cells_in & (weights > 1 - 1e-6)
+            self.region[layer] = full.nonzero()[:, 0].to(device)
+            self.fading[layer] = (cells_in & ~full).nonzero()[:, 0].to(device)
+            self.fading_weights[layer] = weights[cells_in & ~full].to(device)
         # Departure: the paper matches the merged image's statistics only. Where the new pixels are a small
         # part of the window (fills, grown tiles with context on several sides) that term barely sees them,
         # so a second term matches the statistics of the synthesized positions alone, at the layers where
         # they fill whole cells.
-        self.region_layers = [layer for layer in LAYER_WEIGHTS if region_weight > 0 and len(self.region[layer])]
+        self.region_layers = [layer for layer in LAYER_WEIGHTS
+                              if region_weight > 0 and len(self.region[layer]) + len(self.fading[layer])]
 
     def image(self, free: Tensor) -> Tensor:
         """The canvas with the synthesized pixels taken from `free`.
@@ -223,8 +231,8 @@ class Objective:
         grams, region = {}, {}
         for layer in LAYER_WEIGHTS:
             grams[layer], region[layer] = gram_of_parts(
-                feature_rows(features[layer][0]), self.rest[layer], self.region[layer],
-                self.constant.get(layer), self.constant_count[layer], self.region_weights[layer])
+                feature_rows(features[layer][0]), self.rest[layer], self.region[layer], self.fading[layer],
+                self.fading_weights[layer], self.constant.get(layer), self.constant_count[layer])
         loss = gram_loss(grams, self.targets, LAYER_WEIGHTS)
         if self.region_layers:
             loss = loss + self.region_weight * gram_loss(
@@ -287,7 +295,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         stage = Layout(torch.where(stage.valid, stage.canvas, free.cpu()), stage.known, stage.synth, layout.wrap)
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
         objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight,
-                              None if spectrum_at is None else spectrum_at(stage, scale))
+                              None if spectrum_at is None else spectrum_at(stage, scale), schedule.region_fade)
         if deadline is None or time.perf_counter() < deadline:
             free = _optimize(objective, free.to(compute.device), schedule, iterations,
                              lambda it, loss: callback(Step(index, len(stages), it, iterations, loss,
