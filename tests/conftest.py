@@ -66,3 +66,16 @@ def material_maps(size: int = 48, seed: int = 0) -> dict[str, np.ndarray]:
             "normal": np.rint(normal * 255).astype(np.uint8),
             "color": np.rint(albedo * 255).astype(np.uint8),
             "roughness": np.rint((1 - height) * 255).astype(np.uint8)}
+
+
+def record_schedules(monkeypatch, field: str) -> list:
+    """Replace the optimization with a recorder of one field of the schedule it is given (returning the canvas
+    as it is); returns the list it appends to."""
+    seen = []
+
+    def record(layout, targets, network, compute, schedule, *rest):
+        seen.append(getattr(schedule, field))
+        return layout.canvas
+
+    monkeypatch.setattr("deeptiling.session.synthesize", record)
+    return seen

@@ -12,7 +12,7 @@ import pytest
 import torch
 from PIL import Image
 
-from conftest import TINY, stripes
+from conftest import TINY, record_schedules, stripes
 from deeptiling import DeeptilingError, Session, from_array, load
 from deeptiling.cli import main
 from deeptiling.config import ANCHORS, FillSpec, GrowSpec
@@ -343,13 +343,7 @@ def test_grow_and_fill_windows_fade_the_region_term_in_and_extend_does_not(encod
     from deeptiling import ExtendSpec, from_array
     from deeptiling.synthesis import REGION_FADE
 
-    seen = []
-
-    def record(layout, targets, network, compute, schedule, *rest):
-        seen.append(schedule.region_fade)
-        return layout.canvas
-
-    monkeypatch.setattr("deeptiling.session.synthesize", record)
+    seen = record_schedules(monkeypatch, "region_fade")
     image = stripes(32, 32)
     Session(image, TINY, encoder=encoder).grow(GrowSpec((64, 32)))
     missing = np.zeros((32, 32), bool)

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import TINY, save_tiny_weights, stripes
+from conftest import TINY, record_schedules, save_tiny_weights, stripes
 from deeptiling import DeeptilingError, Session, load, save
 from deeptiling.cli import main
 from deeptiling.config import WangSpec
@@ -141,13 +141,7 @@ def test_a_material_makes_one_wang_set_with_a_folder_per_map(tmp_path, capsys):
 def test_closed_layouts_run_without_the_region_term_unless_asked(encoder, monkeypatch):
     from deeptiling.config import TileableSpec
 
-    seen = []
-
-    def record(layout, targets, network, compute, schedule, *rest):
-        seen.append(schedule.region_weight)
-        return layout.canvas
-
-    monkeypatch.setattr("deeptiling.session.synthesize", record)
+    seen = record_schedules(monkeypatch, "region_weight")
     image = stripes(64, 64)
     Session(image, TINY, encoder=encoder).tileable(TileableSpec())
     Session(image, TINY, encoder=encoder).wang(WangSpec(tile=(64, 64)))
