@@ -35,8 +35,8 @@ RANGE_PENALTY = 1.0
 # 1..4 px inside the tile over the exemplar's mean were 1.8, 1.7, 1.2, 1.3 with a hard edge; 0.6, 0.7, 1.3,
 # 0.8 fading over 4 px; 0.5, 0.8, 0.8, 0.5 over 8 (the exemplar's own last columns: 1.1-1.3). Growing gravel
 # 128 -> 384 (docs/benchmarks.md), fades of 2, 4 and 8 px gave band seam medians 1.44, 1.09, 1.03 (hard edge
-# 1.81) and gram 0.99x, 1.08x, 1.9x the hard edge's: 4 keeps the statistics. In extend it did not lower the
-# seams and raised the median gram, so extend keeps the hard edge.
+# 1.81) and gram 0.99x, 1.08x, 1.9x the hard edge's: 4 keeps the statistics. In extend (8 px) it did not lower the
+# seams and raised the median gram 1.7x, so extend keeps the hard edge.
 REGION_FADE = 4.0
 
 
