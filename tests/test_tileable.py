@@ -41,8 +41,11 @@ def test_the_init_mirrors_across_the_wrap():
     canvas = torch.rand(3, 8, 12)
     known = torch.zeros(8, 12, dtype=torch.bool)
     known[:, 8:] = True  # the last four columns
-    _, j = mirror_about_known(canvas, known, wrap=True)
+    mirrored, j = mirror_about_known(canvas, known, wrap=True)
     assert j[0, 0] == 0 and j[0, 7] == 0  # beside the known columns, across the wrap or not
+    # By hand: column 0 mirrors column 11 across the wrap and column 1 column 10; columns 7 and 6 mirror 8 and 9.
+    for column, source in ((0, 11), (1, 10), (7, 8), (6, 9)):
+        assert torch.equal(mirrored[:, :, column], canvas[:, :, source])
     assert j[0, 3] == 3  # the middle of the unknown band: four from either side
     _, flat = mirror_about_known(canvas, known)
     assert flat[0, 0] == 7

@@ -35,20 +35,20 @@ def mirror_about_known(canvas: Tensor, known: Tensor, wrap: bool = False) -> tup
     With `wrap` (a torus) distances and mirrors reach across the edges: the canvas is tiled 3x3 and the
     middle copy's mirror kept.
     """
-    if wrap:
-        h, w = known.shape
-        mirrored, j = mirror_about_known(canvas.repeat(1, 3, 3), known.repeat(3, 3))
-        return mirrored[:, h: 2 * h, w: 2 * w], j[h: 2 * h, w: 2 * w]
-    source, d = mirror_source(known)
+    source, d = mirror_source(known, wrap)
     return canvas.flatten(1)[:, source].view_as(canvas), torch.from_numpy(np.maximum(d - 1, 0)).float()
 
 
-def mirror_source(known: Tensor) -> tuple[Tensor, np.ndarray]:
+def mirror_source(known: Tensor, wrap: bool = False) -> tuple[Tensor, np.ndarray]:
     """For every pixel of `known` (H, W), the flat index of the known pixel `mirror_about_known` takes it from
-    (itself where known), and its distance d to the nearest known pixel (0 where known)."""
-    unknown = (~known).numpy()
-    d, (qy, qx) = ndimage.distance_transform_edt(unknown, return_indices=True)
-    h, w = unknown.shape
+    (itself where known), and its distance d to the nearest known pixel (0 where known). With `wrap` (a torus)
+    the mask is tiled 3x3 and the middle copy's sources are taken back onto the torus."""
+    h, w = known.shape
+    if wrap:
+        source, d = mirror_source(known.repeat(3, 3))
+        middle = source.view(3 * h, 3 * w)[h: 2 * h, w: 2 * w]
+        return ((middle // (3 * w)) % h * w + middle % (3 * w) % w).flatten(), d[h: 2 * h, w: 2 * w]
+    d, (qy, qx) = ndimage.distance_transform_edt((~known).numpy(), return_indices=True)
     py, px = np.mgrid[0:h, 0:w]
     shrink = np.where(d > 0, (d - 1) / np.maximum(d, 1), 0.0)
     my = np.clip(np.rint(qy - (py - qy) * shrink), 0, h - 1).astype(np.int64)

@@ -150,12 +150,12 @@ class Objective:
         # never scored, but the convolutions beside the valid pixels see them. They mirror the valid pixels
         # about the valid region's boundary at every evaluation, as the encoder's reflect padding does at the
         # canvas's edge. Before, they held the init's noise, which the new pixels beside it were optimized
-        # against: the lines and coloured fringes along the borders of grown tiles. (On a torus every pixel is
-        # valid in the layouts this project makes; there they are left as they are.)
+        # against: the lines and coloured fringes along the borders of grown tiles. On a torus the mirror
+        # reaches across the edges.
         self.outside = None
         moving = layout.synth  # the pixels the free variable reaches
-        if not layout.wrap and layout.valid.any() and not bool(layout.valid.all()):
-            source, _ = mirror_source(layout.valid)
+        if layout.valid.any() and not bool(layout.valid.all()):
+            source, _ = mirror_source(layout.valid, layout.wrap)
             self.outside = ((~layout.valid).to(device), source.to(device))
             moving = layout.synth | layout.synth.flatten()[source].view_as(layout.synth)
         # Only the crop that the synthesized pixels reach is forwarded (exact: see `receptive_crop`); the
@@ -173,7 +173,8 @@ class Objective:
                 static = encoder(self._prepared(self.image(self.canvas)), tuple(LAYER_WEIGHTS))
         # Departure (seam line): with `region_fade` the region term's positions fade in over that many pixels
         # from the known ones (`Schedule.region_fade`); 0 is a hard edge at the seam.
-        fade = fade_in(layout.known, region_fade, layout.wrap) if region_fade > 0 else torch.ones(layout.size)
+        fade = (fade_in(layout.known, region_fade, layout.wrap) if region_fade > 0 and region_weight > 0
+                else torch.ones(layout.size))
         self.rest, self.region, self.constant, self.constant_count = {}, {}, {}, {}
         self.fading, self.fading_weights = {}, {}
         for layer in LAYER_WEIGHTS:
@@ -291,8 +292,9 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
             free = initial(stage, options.init, alpha * scale, generator)
         else:
             free = upsample_synthesized(current, previous.synth, stage.size, layout.wrap)
-        # Pixels outside the valid region are never scored; the objective mirrors the valid ones into them
-        # (on a torus they keep the init's mirror and noise, or the coarser stage's result), never black.
+        # Pixels outside the valid region are never scored, but the convolutions beside it see them: they start
+        # from the init (or the coarser stage's result), never black, and the objective mirrors the valid
+        # pixels into them at every evaluation.
         stage = Layout(torch.where(stage.valid, stage.canvas, free.cpu()), stage.known, stage.synth, layout.wrap)
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
         objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight,
