@@ -2,7 +2,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from deeptiling.statistics import gram, gram_loss, layer_position_weights
+from deeptiling.statistics import feature_rows, gram, gram_loss, gram_of_parts, layer_position_weights
 
 
 def test_gram_by_hand():
@@ -22,6 +22,46 @@ def test_masked_gram_counts_only_valid_positions():
     w = torch.tensor([[1.0, 1], [0, 0]])
     # Positions 0 and 1 only: [[1 + 4, 0 + 2], [2, 0 + 1]] / 2.
     assert torch.allclose(gram(f, w), torch.tensor([[2.5, 1.0], [1.0, 0.5]]))
+
+
+def test_feature_rows_are_positions_by_channels():
+    f = torch.arange(12.0).reshape(1, 3, 2, 2)
+    rows = feature_rows(f.contiguous(memory_format=torch.channels_last))
+    assert rows.dtype == torch.float32
+    assert torch.equal(rows, f[0].flatten(1).T)
+
+
+def test_feature_rows_pass_a_channels_last_gradient_back():
+    # The network's backward runs channels_last; a gradient arriving in another layout is converted at every
+    # layer, which made a full-resolution evaluation half again as slow.
+    f = torch.randn(1, 4, 6, 5).to(torch.bfloat16).contiguous(memory_format=torch.channels_last)
+    f.requires_grad_(True)
+    seen = []
+    f.register_hook(lambda g: seen.append(g.is_contiguous(memory_format=torch.channels_last)))
+    feature_rows(f).pow(2).sum().backward()
+    assert seen == [True]
+
+
+def test_gram_of_parts_by_hand():
+    rows = torch.tensor([[1.0, 2], [3, 0], [0, 1], [5, 5]])
+    # Row 0 in the region, row 1 fading in at weight 0.5, row 2 only in the merged image, row 3 in neither.
+    region, fading, parts = torch.tensor([0]), torch.tensor([1]), torch.tensor([2])
+    whole, own = gram_of_parts(rows, parts, region, fading, torch.tensor([0.5]), torch.eye(2), 1)
+    # Merged: rows 0-2 ([[1, 2], [2, 4]] + [[9, 0], [0, 0]] + [[0, 0], [0, 1]]) and the constant, over 4.
+    assert torch.equal(whole, torch.tensor([[11.0, 2], [2, 6]]) / 4)
+    # Own: row 0 and half of row 1, over 1.5.
+    assert torch.equal(own, torch.tensor([[5.5, 2], [2, 4]]) / 1.5)
+
+
+def test_gram_of_parts_has_autograds_gradient():
+    g = torch.Generator().manual_seed(0)
+    rows = torch.randn(9, 3, dtype=torch.float64, generator=g, requires_grad=True)
+    fading_weights = torch.rand(2, dtype=torch.float64, generator=g)
+    parts = (torch.tensor([5, 0, 7]), torch.tensor([2, 8, 3]), torch.tensor([6, 1]))
+    assert torch.autograd.gradcheck(lambda r: gram_of_parts(r, *parts, fading_weights), (rows,))
+    # Every row used (the gradient is then scattered into uninitialized memory, which it must fill).
+    assert torch.autograd.gradcheck(
+        lambda r: gram_of_parts(r, torch.tensor([5, 0, 7, 4]), *parts[1:], fading_weights), (rows,))
 
 
 def test_gram_loss_by_hand():

@@ -30,9 +30,38 @@ def gram(features: Tensor, weights: Tensor | None = None) -> Tensor:
 
 
 def feature_rows(features: Tensor) -> Tensor:
-    """(C, H, W) features as (H*W, C) fp32 rows, one per position. For channels_last features the
-    transposition is free and only the fp32 conversion copies."""
-    return features.permute(1, 2, 0).reshape(-1, features.shape[0]).float()
+    """(1, C, H, W) features as (H*W, C) fp32 rows, one per position. For channels_last features every step
+    is a view and only the fp32 conversion copies, and so is the backward: the gradient reaches the network
+    channels_last. (Selecting the image with `[0]` instead made autograd scatter it into a new contiguous
+    tensor, and the convolutions' backward convert it again: a third of a full-resolution evaluation.)"""
+    return features.permute(0, 2, 3, 1).reshape(-1, features.shape[1]).float()
+
+
+class _PartSums(torch.autograd.Function):
+    """The sums of outer products behind `gram_of_parts`, with their backward written out: the rows are
+    gathered once, and the gradient scattered back once. Autograd's backward of the same sums over three
+    gathers scattered each gather's gradient into a zeroed copy of all rows and added the copies."""
+
+    @staticmethod
+    def forward(ctx, rows: Tensor, index: Tensor, ends: tuple[int, int], weights: Tensor) -> Tensor:
+        x = rows[index]
+        full, fading, rest = x[: ends[0]], x[ends[0]: ends[1]], x[ends[1]:]
+        ctx.save_for_backward(x, index, weights)
+        ctx.ends, ctx.count = ends, rows.shape[0]
+        shared = full.T @ full
+        return torch.stack([shared + fading.T @ fading + rest.T @ rest, shared + (fading * weights[:, None]).T @ fading])
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        x, index, weights = ctx.saved_tensors
+        (e1, e2), (merged, own) = ctx.ends, grad + grad.transpose(1, 2)
+        dx = torch.empty_like(x)
+        dx[:e1] = x[:e1] @ (merged + own)
+        fading = x[e1:e2]
+        dx[e1:e2] = fading @ merged + (fading * weights[:, None]) @ own
+        dx[e2:] = x[e2:] @ merged
+        rows = x.new_empty(ctx.count, x.shape[1]) if len(x) == ctx.count else x.new_zeros(ctx.count, x.shape[1])
+        return rows.index_copy_(0, index, dx), None, None, None
 
 
 def gram_of_parts(rows: Tensor, parts: Tensor, region: Tensor, fading: Tensor, fading_weights: Tensor,
@@ -42,14 +71,12 @@ def gram_of_parts(rows: Tensor, parts: Tensor, region: Tensor, fading: Tensor, f
     positions computed elsewhere), and the Gram of the new region alone: its `region` positions with weight 1,
     its `fading` ones with `fading_weights`. The three are disjoint index tensors into `rows` (N, C); each
     outer product is summed once, and the weighted one only over the few fading positions."""
-    a, f, b = rows[region], rows[fading], rows[parts]
-    region_sum, fading_sum = a.T @ a, f.T @ f
-    whole = region_sum + fading_sum + b.T @ b
+    index = torch.cat([region, fading, parts])
+    whole, own = _PartSums.apply(rows, index, (len(region), len(region) + len(fading)), fading_weights)
     if constant is not None:
         whole = whole + constant
-    whole = whole / max(len(a) + len(f) + len(b) + constant_count, 1)
-    own = (region_sum + (f * fading_weights[:, None]).T @ f) / (len(a) + fading_weights.sum()).clamp_min(1e-12)
-    return whole, own
+    whole = whole / max(len(index) + constant_count, 1)
+    return whole, own / (len(region) + fading_weights.sum()).clamp_min(1e-12)
 
 
 def fade_in(known: Tensor, distance: float, wrap: bool = False) -> Tensor:

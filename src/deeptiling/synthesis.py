@@ -185,7 +185,7 @@ class Objective:
             fixed = (valid & ~changing).flatten()
             self.constant_count[layer] = int(fixed.sum())
             if static is not None and self.constant_count[layer]:
-                rows = feature_rows(static[layer][0])[fixed.to(device)]
+                rows = feature_rows(static[layer])[fixed.to(device)]
                 self.constant[layer] = rows.T @ rows
             cells = (slice(y0 // stride, y1 // stride), slice(x0 // stride, x1 // stride))
             self.rest[layer] = (changing & ~region)[cells].flatten().nonzero()[:, 0].to(device)
@@ -233,7 +233,7 @@ class Objective:
         grams, region = {}, {}
         for layer in LAYER_WEIGHTS:
             grams[layer], region[layer] = gram_of_parts(
-                feature_rows(features[layer][0]), self.rest[layer], self.region[layer], self.fading[layer],
+                feature_rows(features[layer]), self.rest[layer], self.region[layer], self.fading[layer],
                 self.fading_weights[layer], self.constant.get(layer), self.constant_count[layer])
         loss = gram_loss(grams, self.targets, LAYER_WEIGHTS)
         if self.region_layers:
