@@ -52,5 +52,5 @@ def test_the_objective_sends_the_network_channels_last_gradients(monkeypatch):
         return out
 
     monkeypatch.setattr(working, "forward", hooked)
-    objective(torch.rand(3, 32, 64, requires_grad=True)).backward()
+    objective(objective.values(torch.rand(3, 32, 64)).requires_grad_(True)).backward()
     assert seen == {name: True for name in LAYER_WEIGHTS}

@@ -95,10 +95,9 @@ def test_range_penalty_by_hand(encoder):
     layout = extend_layout(torch.rand(3, 32, 32), ExtendSpec("right")).layout
     s = Session(stripes(32, 32), TINY, encoder=encoder)
     objective = Objective(layout, s.targets(1), encoder, s.compute)
-    free = layout.canvas.clone()
-    free[:, :, 32:] = 0.5
+    free = torch.full((3, 32 * 32), 0.5)
     assert objective.range_penalty(free).item() == 0
-    free[0, 0, 32] = 1.5  # one channel of one new pixel is 0.5 too bright
+    free[0, 0] = 1.5  # one channel of one new pixel is 0.5 too bright
     expected = 0.25 / (3 * 32 * 32) * RANGE_PENALTY
     assert objective.range_penalty(free).item() == pytest.approx(expected)
 
@@ -106,8 +105,8 @@ def test_range_penalty_by_hand(encoder):
 def test_region_term_adds_the_new_pixels_own_statistics(encoder):
     layout = extend_layout(torch.rand(3, 32, 32), ExtendSpec("right")).layout
     s = Session(stripes(32, 32), TINY, encoder=encoder)
-    free = torch.rand(3, 32, 64)
     paper = Objective(layout, s.targets(1), encoder, s.compute, region_weight=0.0)
+    free = paper.values(torch.rand(3, 32, 64))
     image = paper.image(free)[None]
     features = encoder(image, tuple(LAYER_WEIGHTS))
     for fade in (0.0, REGION_FADE):  # a hard edge at the seam, and the fade of grow and fill windows
@@ -147,12 +146,13 @@ def test_the_cropped_objective_is_the_whole_canvas_objective(encoder):
     s = Session(ex, TINY, encoder=encoder)
     objective = Objective(layout, s.targets(1), encoder, s.compute, region_weight=0.5, region_fade=REGION_FADE)
     assert objective.crop == (0, 48, 160, 320) and objective.constant_count["pool4"] > 0
-    free = torch.rand(3, 48, 320, requires_grad=True)
+    start = torch.rand(3, 48, 320)
+    free = objective.values(start).requires_grad_(True)
     loss = objective(free)
     loss.backward()
     # By hand: the whole canvas through the network, the pixels neither known nor synthesized mirrored from
     # the valid ones, each statistic over its valid (or synthesized) cells.
-    reference = free.detach().clone().requires_grad_(True)
+    reference = start.clone().requires_grad_(True)
     image = torch.where(layout.synth, reference.clamp(0, 1), canvas)
     source, _ = mirror_source(layout.valid)
     image = torch.where(layout.valid, image, image.flatten(1)[:, source].view_as(image))
@@ -160,10 +160,10 @@ def test_the_cropped_objective_is_the_whole_canvas_objective(encoder):
     merged = {k: gram(v[0], layer_position_weights(layout.valid, encoder.stride(k))) for k, v in features.items()}
     region = {k: gram(v[0], region_weights(layout, encoder.stride(k), REGION_FADE)) for k, v in features.items()}
     expected = (gram_loss(merged, s.targets(1), LAYER_WEIGHTS) + 0.5 * gram_loss(region, s.targets(1), LAYER_WEIGHTS)
-                + objective.range_penalty(reference))
+                + objective.range_penalty(reference[:, layout.synth]))
     expected.backward()
     assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
-    assert torch.allclose(free.grad, reference.grad, rtol=1e-4, atol=1e-9)
+    assert torch.allclose(free.grad, reference.grad[:, layout.synth], rtol=1e-4, atol=1e-9)
 
 
 def test_pixels_neither_known_nor_synthesized_mirror_the_new_ones(encoder):
@@ -175,7 +175,7 @@ def test_pixels_neither_known_nor_synthesized_mirror_the_new_ones(encoder):
     s = Session(stripes(32, 32), TINY, encoder=encoder)
     objective = Objective(Layout(torch.zeros(3, 32, 36), known, synth), s.targets(1), encoder, s.compute)
     free = torch.rand(3, 32, 36)
-    image = objective.image(free)
+    image = objective.image(objective.values(free))
     # By hand, the mirror about the valid region's edge: column 34 is column 33's, column 35 column 32's.
     assert torch.equal(image[:, :, 34], free[:, :, 33]) and torch.equal(image[:, :, 35], free[:, :, 32])
     assert torch.equal(image[:, :, 2:34], free[:, :, 2:34]) and not image[:, :, :2].any()

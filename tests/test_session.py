@@ -95,15 +95,21 @@ def test_the_optimizer_returns_the_best_value_seen_not_the_last():
     assert torch.equal(_optimize(objective, start, Schedule(), 5, lambda *a: None, 0.0), start)
 
 
-def test_only_the_tile_receives_gradients(texture, encoder):
+def test_the_free_variable_is_the_tile_alone(texture, encoder):
     s = session(texture, encoder)
     from deeptiling.layouts import extend_layout
 
     layout = extend_layout(s.exemplar, ExtendSpec("right")).layout
-    free = torch.rand(3, 48, 96, requires_grad=True)
-    Objective(layout, s.targets(1), encoder, s.compute)(free).backward()
-    assert free.grad[:, :, :48].abs().sum() == 0
-    assert free.grad[:, :, 48:].abs().sum() > 0
+    objective = Objective(layout, s.targets(1), encoder, s.compute)
+    canvas = torch.rand(3, 48, 96)
+    free = objective.values(canvas).requires_grad_(True)
+    assert free.shape == (3, 48 * 48)
+    image = objective.image(free)
+    # The known pixels are the layout's whatever the free values; the new ones are those values, in place.
+    assert torch.equal(image[:, :, :48], layout.canvas[:, :, :48])
+    assert torch.equal(image[:, :, 48:], canvas[:, :, 48:])
+    objective(free).backward()
+    assert free.grad.abs().sum() > 0
 
 
 def test_the_reported_losses_score_merged_image_and_tile(texture, encoder):

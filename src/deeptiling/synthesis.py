@@ -145,7 +145,7 @@ class Objective:
         self.compute = compute
         device = compute.device
         self.canvas = layout.canvas.to(device)
-        self.synth = layout.synth.to(device)
+        self.index = layout.synth.flatten().nonzero()[:, 0].to(device)
         # Pixels neither known nor synthesized (a grown tile's window reaching into tiles still to come) are
         # never scored, but the convolutions beside the valid pixels see them. They mirror the valid pixels
         # about the valid region's boundary at every evaluation, as the encoder's reflect padding does at the
@@ -170,7 +170,7 @@ class Objective:
         static = None
         if (y1 - y0, x1 - x0) != layout.size:
             with torch.no_grad():
-                static = encoder(self._prepared(self.image(self.canvas)), tuple(LAYER_WEIGHTS))
+                static = encoder(self._prepared(self.image(self.values(self.canvas))), tuple(LAYER_WEIGHTS))
         # Departure (seam line): with `region_fade` the region term's positions fade in over that many pixels
         # from the known ones (`Schedule.region_fade`); 0 is a hard edge at the seam.
         fade = (fade_in(layout.known, region_fade, layout.wrap) if region_fade > 0 and region_weight > 0
@@ -202,14 +202,22 @@ class Objective:
         self.region_layers = [layer for layer in LAYER_WEIGHTS
                               if region_weight > 0 and len(self.region[layer]) + len(self.fading[layer])]
 
+    def values(self, canvas: Tensor) -> Tensor:
+        """The free variable of a canvas (C, H, W): its synthesized pixels' values, (C, n) in raster order.
+
+        Only these are optimized, not the whole canvas: the loss never depends on the others, so L-BFGS takes
+        the same steps, with its history (50 pairs of vectors) the size of the new pixels instead of the
+        canvas."""
+        return canvas.flatten(1)[:, self.index]
+
     def image(self, free: Tensor) -> Tensor:
-        """The canvas with the synthesized pixels taken from `free`.
+        """The canvas with the synthesized pixels taken from `free` (C, n) (see `values`).
 
         Departure: the paper does not constrain the pixels. Here they are clamped to [0, 1] inside the
         objective, so the loss is that of an image that can be saved: unconstrained L-BFGS left 12% of the
         pixels out of range, and clipping them afterwards raised the loss 20-fold.
         """
-        image = torch.where(self.synth, free.clamp(0, 1), self.canvas)
+        image = self.canvas.flatten(1).index_copy(1, self.index, free.clamp(0, 1)).view_as(self.canvas)
         if self.outside is None:
             return image
         outside, source = self.outside
@@ -219,8 +227,7 @@ class Objective:
         """Mean squared excess of the free pixels beyond [0, 1]. The clamp in `image` passes no gradient to a
         pixel once it is out of range; this term brings such pixels back instead of leaving them stuck at an
         extreme (they showed as saturated, rainbow-coloured fringes along fill boundaries)."""
-        excess = (free - free.clamp(0, 1))[:, self.synth]
-        return excess.pow(2).mean() * RANGE_PENALTY if excess.numel() else free.sum() * 0
+        return (free - free.clamp(0, 1)).pow(2).mean() * RANGE_PENALTY if free.numel() else free.sum() * 0
 
     def _prepared(self, image: Tensor) -> Tensor:
         x = image[None]
@@ -299,12 +306,13 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
         objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight,
                               None if spectrum_at is None else spectrum_at(stage, scale), schedule.region_fade)
+        values = objective.values(free.to(compute.device))
         if deadline is None or time.perf_counter() < deadline:
-            free = _optimize(objective, free.to(compute.device), schedule, iterations,
+            values = _optimize(objective, values, schedule, iterations,
                              lambda it, loss: callback(Step(index, len(stages), it, iterations, loss,
                                                             time.perf_counter() - start)),
                              deadline)
-        current, previous = objective.image(free.to(compute.device)).detach().cpu(), stage
+        current, previous = objective.image(values).detach().cpu(), stage
     result = torch.where(layout.known, layout.canvas, current)
     if schedule.seam_correction:
         # Departure (seam fix): the Gram loss hardly sees one bad column, so the cut the optimization leaves
