@@ -5,8 +5,9 @@
 
 The unit is one reference evaluation: a plain `nn.Sequential` of VGG19's convolutions (reflect padding), ReLUs
 and 2x2 average pooling up to pool4, forward and backward of the pool4 output, at 256x512, bf16 autocast and
-channels_last where the CPU has bf16 (fp32 elsewhere); median of 5 after a warm-up, measured at the start and
-the end of the run (the median of both is used). A job's cost is the seconds of the whole command, process
+channels_last where the CPU has bf16 (fp32 elsewhere); median of 5 after a warm-up, measured before every
+texture and at the end of the run, and the median of those is used (one run measured 1.22 s at its start and
+0.38 s at its end: the start and end alone are not enough). A job's cost is the seconds of the whole command, process
 start to exit, over that unit.
 
 For each shared texture (a centre crop of --size, alpha dropped), each version runs
@@ -125,7 +126,11 @@ def main() -> None:
         versions[f"new-{preset}"] = (REPO / "src", ["--preset", preset])
     growers = list(versions)[:2]
     args.out.mkdir(parents=True, exist_ok=True)
-    unit_start = reference_seconds()
+    for src, _ in versions.values():
+        # Untimed: the first process to import torch after a while reads its libraries from disk (one cold start
+        # took 128 s against 31 s warm), which would be charged to whichever version runs first.
+        subprocess.run(deeptiling_cmd(src, ["--help"])[0], env=deeptiling_cmd(src, [])[1], capture_output=True)
+    units = []
     paths = textures(args.textures)
     results: dict[str, list[dict]] = {}
     grow_results: dict[str, list[dict]] = {}
@@ -134,6 +139,7 @@ def main() -> None:
     session = None
     try:
         for index, path in enumerate(paths):
+            units.append(reference_seconds())
             pixels = deeptiling.load(path).pixels
             side = min(args.size, *pixels.shape[:2])
             top, left = (pixels.shape[0] - side) // 2, (pixels.shape[1] - side) // 2
@@ -163,17 +169,18 @@ def main() -> None:
                     grow_rows.append([path.name, name, f"{seconds / 3:.1f}", str(round(rss))])
             print(f"{path.name}: " + ", ".join(f"{n} {r['seconds']:.1f} s" for n, r in runs.items()),
                   file=sys.stderr, flush=True)
-        unit_end = reference_seconds()
+        units.append(reference_seconds())
     finally:
         shutil.rmtree(work)
-    unit = statistics.median([unit_start, unit_end])
+    unit = statistics.median(units)
     for name, rs in results.items():
         for r in rs:
             r["cost"] = r["seconds"] / unit
     for name, rs in grow_results.items():
         for r in rs:
             r["cost"] = r["seconds"] / unit
-    print(f"unit: one reference evaluation = {unit:.3f} s (start {unit_start:.3f}, end {unit_end:.3f})\n")
+    print(f"unit: one reference evaluation = {unit:.3f} s (median of {len(units)} measurements, "
+          f"{min(units):.3f} to {max(units):.3f})\n")
     for i, path in enumerate(paths):
         for name in results:
             r = results[name][i]

@@ -2,7 +2,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from deeptiling.statistics import feature_rows, gram, gram_loss, gram_of_parts, layer_position_weights
+from deeptiling.statistics import feature_rows, gram, gram_loss, gram_of_parts, layer_position_weights, reached
 
 
 def test_gram_by_hand():
@@ -62,6 +62,21 @@ def test_gram_of_parts_has_autograds_gradient():
     # Every row used (the gradient is then scattered into uninitialized memory, which it must fill).
     assert torch.autograd.gradcheck(
         lambda r: gram_of_parts(r, torch.tensor([5, 0, 7, 4]), *parts[1:], fading_weights), (rows,))
+
+
+def test_reached_positions_by_hand():
+    mask = torch.zeros(8, 16, dtype=torch.bool)
+    mask[5, 9] = True
+    # Stride 4, halo 2: the cells whose 8x8 neighbourhood (the 4x4 cell and 2 px around) holds (5, 9): cell
+    # rows 0-1 span pixels -2..5 and 2..9, cell columns 1-2 span 2..9 and 6..13.
+    expected = torch.zeros(2, 4, dtype=torch.bool)
+    expected[:, 1:3] = True
+    assert torch.equal(reached(mask, 2, 4), expected)
+    assert torch.equal(reached(mask, 0, 4), torch.tensor([[False] * 4, [False, False, True, False]]))
+    # The same as a square window's maximum, on a random mask.
+    mask = torch.rand(40, 56, generator=torch.Generator().manual_seed(0)) > 0.97
+    square = F.max_pool2d(F.max_pool2d(mask.float()[None, None], 7, stride=1, padding=3), 8)[0, 0] > 0
+    assert torch.equal(reached(mask, 3, 8), square)
 
 
 def test_gram_loss_by_hand():

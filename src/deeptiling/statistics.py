@@ -95,8 +95,9 @@ def reached(mask: Tensor, halo: int, stride: int) -> Tensor:
     """The positions of a layer of `stride` whose receptive field (their cell and `halo` pixels around it)
     holds a pixel of `mask` (H, W); (H // stride, W // stride) bool."""
     m = mask.float()[None, None]
-    if halo:
-        m = F.max_pool2d(m, 2 * halo + 1, stride=1, padding=halo)
+    if halo:  # a square's maximum is a row's then a column's: 2 (2 halo + 1) comparisons a pixel, not its square
+        m = F.max_pool2d(m, (1, 2 * halo + 1), stride=1, padding=(0, halo))
+        m = F.max_pool2d(m, (2 * halo + 1, 1), stride=1, padding=(halo, 0))
     return F.max_pool2d(m, stride)[0, 0] > 0
 
 
