@@ -67,7 +67,7 @@ class Schedule:
 PRESETS = {
     # Coarse-to-fine L-BFGS; the targets are recomputed at each scale. Reaches the paper's loss far sooner.
     "fast": Schedule(),
-    # Previews: the same recipe with fewer iterations; measured at 0.46x fast's cost (docs/benchmarks.md).
+    # Previews: the same recipe with fewer iterations; measured at 0.45x fast's cost (docs/benchmarks.md).
     "draft": Schedule(iterations=(60, 20, 8)),
     # As published: Adam, lr 5e-4, 100 000 iterations at full resolution.
     "paper": Schedule("adam", 5e-4, (1,), (100_000,), region_weight=0.0, seam_correction=False),
