@@ -1,10 +1,13 @@
 """Device and precision: the bf16 working copy of the encoder computes what autocast computes, and runs in
 the layout it is fastest in."""
 
+import pytest
 import torch
 
+from deeptiling import hardware
 from deeptiling.encoder import Encoder, random_weights
-from deeptiling.hardware import Compute
+from deeptiling.errors import DeeptilingError
+from deeptiling.hardware import Compute, resolve
 from deeptiling.statistics import gram
 from deeptiling.synthesis import LAYER_WEIGHTS, Layout, Objective
 
@@ -54,3 +57,38 @@ def test_the_objective_sends_the_network_channels_last_gradients(monkeypatch):
     monkeypatch.setattr(working, "forward", hooked)
     objective(objective.values(torch.rand(3, 32, 64)).requires_grad_(True)).backward()
     assert seen == {name: True for name in LAYER_WEIGHTS}
+
+
+def fake_cuda(monkeypatch, present: bool, native_bf16: bool):
+    """A machine with (or without) a CUDA GPU whose bf16 is native or only emulated."""
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: present)
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported",
+                        lambda including_emulation=True: native_bf16 or including_emulation)
+
+
+def test_auto_picks_the_gpu_and_its_native_bf16(monkeypatch):
+    fake_cuda(monkeypatch, present=True, native_bf16=True)
+    compute = resolve("auto", "auto")
+    assert compute.device.type == "cuda" and compute.autocast == torch.bfloat16 and compute.channels_last
+
+
+def test_auto_uses_fp32_on_a_gpu_that_only_emulates_bf16(monkeypatch):
+    fake_cuda(monkeypatch, present=True, native_bf16=False)
+    compute = resolve("auto", "auto")
+    assert compute.device.type == "cuda" and compute.autocast is None and not compute.channels_last
+    assert resolve("auto", "bf16").autocast == torch.bfloat16  # asked for by name, it is used
+
+
+def test_auto_on_a_cpu_follows_its_bf16(monkeypatch):
+    fake_cuda(monkeypatch, present=False, native_bf16=False)
+    monkeypatch.setattr(torch.backends.mps, "is_available", lambda: False)
+    for native in (True, False):
+        monkeypatch.setattr(hardware, "cpu_has_bf16", lambda native=native: native)
+        compute = resolve("auto", "auto")
+        assert compute.device.type == "cpu" and (compute.autocast == torch.bfloat16) == native
+
+
+def test_a_missing_device_is_named(monkeypatch):
+    fake_cuda(monkeypatch, present=False, native_bf16=False)
+    with pytest.raises(DeeptilingError, match=r"device: got 'cuda', but this PyTorch build sees no cuda device"):
+        resolve("cuda", "auto")
