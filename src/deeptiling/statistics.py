@@ -49,7 +49,8 @@ class _PartSums(torch.autograd.Function):
         ctx.save_for_backward(x, index, weights)
         ctx.ends, ctx.count = ends, rows.shape[0]
         shared = full.T @ full
-        return torch.stack([shared + fading.T @ fading + rest.T @ rest, shared + (fading * weights[:, None]).T @ fading])
+        merged = shared + fading.T @ fading + rest.T @ rest
+        return torch.stack([merged, shared + (fading * weights[:, None]).T @ fading])
 
     @staticmethod
     def backward(ctx, grad: Tensor):

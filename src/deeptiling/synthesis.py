@@ -309,9 +309,9 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         values = objective.values(free.to(compute.device))
         if deadline is None or time.perf_counter() < deadline:
             values = _optimize(objective, values, schedule, iterations,
-                             lambda it, loss: callback(Step(index, len(stages), it, iterations, loss,
-                                                            time.perf_counter() - start)),
-                             deadline)
+                               lambda it, loss: callback(Step(index, len(stages), it, iterations, loss,
+                                                              time.perf_counter() - start)),
+                               deadline)
         current, previous = objective.image(values).detach().cpu(), stage
     result = torch.where(layout.known, layout.canvas, current)
     if schedule.seam_correction:
