@@ -129,7 +129,8 @@ def main() -> None:
     for src, _ in versions.values():
         # Untimed: the first process to import torch after a while reads its libraries from disk (one cold start
         # took 128 s against 31 s warm), which would be charged to whichever version runs first.
-        subprocess.run(deeptiling_cmd(src, ["--help"])[0], env=deeptiling_cmd(src, [])[1], capture_output=True)
+        cmd, env = deeptiling_cmd(src, ["--help"])
+        subprocess.run(cmd, env=env, capture_output=True)
     units = []
     paths = textures(args.textures)
     results: dict[str, list[dict]] = {}

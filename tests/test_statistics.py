@@ -45,8 +45,7 @@ def test_feature_rows_pass_a_channels_last_gradient_back():
 def test_gram_of_parts_by_hand():
     rows = torch.tensor([[1.0, 2], [3, 0], [0, 1], [5, 5]])
     # Row 0 in the region, row 1 fading in at weight 0.5, row 2 only in the merged image, row 3 in neither.
-    region, fading, parts = torch.tensor([0]), torch.tensor([1]), torch.tensor([2])
-    whole, own = gram_of_parts(rows, parts, region, fading, torch.tensor([0.5]), torch.eye(2), 1)
+    whole, own = gram_of_parts(rows, torch.tensor([0, 1, 2]), (1, 2), torch.tensor([0.5]), torch.eye(2), 1)
     # Merged: rows 0-2 ([[1, 2], [2, 4]] + [[9, 0], [0, 0]] + [[0, 0], [0, 1]]) and the constant, over 4.
     assert torch.equal(whole, torch.tensor([[11.0, 2], [2, 6]]) / 4)
     # Own: row 0 and half of row 1, over 1.5.
@@ -57,11 +56,12 @@ def test_gram_of_parts_has_autograds_gradient():
     g = torch.Generator().manual_seed(0)
     rows = torch.randn(9, 3, dtype=torch.float64, generator=g, requires_grad=True)
     fading_weights = torch.rand(2, dtype=torch.float64, generator=g)
-    parts = (torch.tensor([5, 0, 7]), torch.tensor([2, 8, 3]), torch.tensor([6, 1]))
-    assert torch.autograd.gradcheck(lambda r: gram_of_parts(r, *parts, fading_weights), (rows,))
+    # Region 6, 1; fading 2, 8; the rest 5, 0, 7.
+    positions = torch.tensor([6, 1, 2, 8, 5, 0, 7])
+    assert torch.autograd.gradcheck(lambda r: gram_of_parts(r, positions, (2, 4), fading_weights), (rows,))
     # Every row used (the gradient is then scattered into uninitialized memory, which it must fill).
-    assert torch.autograd.gradcheck(
-        lambda r: gram_of_parts(r, torch.tensor([5, 0, 7, 4]), *parts[1:], fading_weights), (rows,))
+    every = torch.cat([positions, torch.tensor([3, 4])])
+    assert torch.autograd.gradcheck(lambda r: gram_of_parts(r, every, (2, 4), fading_weights), (rows,))
 
 
 def test_reached_positions_by_hand():

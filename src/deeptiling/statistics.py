@@ -65,19 +65,19 @@ class _PartSums(torch.autograd.Function):
         return rows.index_copy_(0, index, dx), None, None, None
 
 
-def gram_of_parts(rows: Tensor, parts: Tensor, region: Tensor, fading: Tensor, fading_weights: Tensor,
+def gram_of_parts(rows: Tensor, positions: Tensor, ends: tuple[int, int], fading_weights: Tensor,
                   constant: Tensor | None = None, constant_count: int = 0) -> tuple[Tensor, Tensor]:
-    """eq. (1) over several position sets at once, as `gram` with weights: the Gram of the positions
-    `parts | region | fading` (plus, if given, `constant`, the sum of outer products of `constant_count`
-    positions computed elsewhere), and the Gram of the new region alone: its `region` positions with weight 1,
-    its `fading` ones with `fading_weights`. The three are disjoint index tensors into `rows` (N, C); each
-    outer product is summed once, and the weighted one only over the few fading positions."""
-    index = torch.cat([region, fading, parts])
-    whole, own = _PartSums.apply(rows, index, (len(region), len(region) + len(fading)), fading_weights)
+    """eq. (1) over several position sets at once, as `gram` with weights. `positions` indexes `rows` (N, C):
+    first the new region's wholly weighted positions, up to `ends[0]`; then its fading ones, up to `ends[1]`,
+    weighted by `fading_weights`; then the merged image's other positions. Returns the Gram of all of them
+    (plus, if given, `constant`, the sum of outer products of `constant_count` positions computed elsewhere)
+    and the Gram of the new region alone. Each outer product is summed once, and the weighted one only over
+    the few fading positions."""
+    whole, own = _PartSums.apply(rows, positions, ends, fading_weights)
     if constant is not None:
         whole = whole + constant
-    whole = whole / max(len(index) + constant_count, 1)
-    return whole, own / (len(region) + fading_weights.sum()).clamp_min(1e-12)
+    whole = whole / max(len(positions) + constant_count, 1)
+    return whole, own / (ends[0] + fading_weights.sum()).clamp_min(1e-12)
 
 
 def fade_in(known: Tensor, distance: float, wrap: bool = False) -> Tensor:

@@ -160,8 +160,9 @@ class Objective:
             moving = layout.synth | layout.synth.flatten()[source].view_as(layout.synth)
         # Only the crop that the synthesized pixels reach is forwarded (exact: see `receptive_crop`); the
         # positions whose receptive field holds no synthesized pixel never change, so their outer products are
-        # summed once (`constant`). The rest, as index tensors into the crop's feature rows: cells wholly valid
-        # but not wholly synthesized (`rest`), and cells wholly synthesized (`region`).
+        # summed once (`constant`). The rest, as one index tensor into the crop's feature rows (`positions`, see
+        # `gram_of_parts`): the cells wholly synthesized, those of them the region term fades in, and the other
+        # cells wholly valid.
         deepest = max(LAYER_WEIGHTS, key=encoder.names.index)
         # On a torus every position may see a synthesized pixel through the wrap: no crop.
         self.crop = (0, layout.size[0], 0, layout.size[1]) if layout.wrap else receptive_crop(
@@ -175,8 +176,7 @@ class Objective:
         # from the known ones (`Schedule.region_fade`); 0 is a hard edge at the seam.
         fade = (fade_in(layout.known, region_fade, layout.wrap) if region_fade > 0 and region_weight > 0
                 else torch.ones(layout.size))
-        self.rest, self.region, self.constant, self.constant_count = {}, {}, {}, {}
-        self.fading, self.fading_weights = {}, {}
+        self.positions, self.ends, self.fading_weights, self.constant, self.constant_count = {}, {}, {}, {}, {}
         for layer in LAYER_WEIGHTS:
             stride = encoder.stride(layer)
             valid = layer_position_weights(layout.valid, stride) > 0
@@ -188,19 +188,18 @@ class Objective:
                 rows = feature_rows(static[layer])[fixed.to(device)]
                 self.constant[layer] = rows.T @ rows
             cells = (slice(y0 // stride, y1 // stride), slice(x0 // stride, x1 // stride))
-            self.rest[layer] = (changing & ~region)[cells].flatten().nonzero()[:, 0].to(device)
             weights = F.avg_pool2d(fade[None, None], stride)[0, 0][cells].flatten()
             cells_in = region[cells].flatten()
             full = cells_in & (weights > 1 - 1e-6)
-            self.region[layer] = full.nonzero()[:, 0].to(device)
-            self.fading[layer] = (cells_in & ~full).nonzero()[:, 0].to(device)
-            self.fading_weights[layer] = weights[cells_in & ~full].to(device)
+            fading, rest = cells_in & ~full, (changing & ~region)[cells].flatten()
+            self.positions[layer] = torch.cat([part.nonzero()[:, 0] for part in (full, fading, rest)]).to(device)
+            self.ends[layer] = (int(full.sum()), int(full.sum() + fading.sum()))
+            self.fading_weights[layer] = weights[fading].to(device)
         # Departure: the paper matches the merged image's statistics only. Where the new pixels are a small
         # part of the window (fills, grown tiles with context on several sides) that term barely sees them,
         # so a second term matches the statistics of the synthesized positions alone, at the layers where
         # they fill whole cells.
-        self.region_layers = [layer for layer in LAYER_WEIGHTS
-                              if region_weight > 0 and len(self.region[layer]) + len(self.fading[layer])]
+        self.region_layers = [layer for layer in LAYER_WEIGHTS if region_weight > 0 and self.ends[layer][1]]
 
     def values(self, canvas: Tensor) -> Tensor:
         """The free variable of a canvas (C, H, W): its synthesized pixels' values, (C, n) in raster order.
@@ -240,8 +239,8 @@ class Objective:
         grams, region = {}, {}
         for layer in LAYER_WEIGHTS:
             grams[layer], region[layer] = gram_of_parts(
-                feature_rows(features[layer]), self.rest[layer], self.region[layer], self.fading[layer],
-                self.fading_weights[layer], self.constant.get(layer), self.constant_count[layer])
+                feature_rows(features[layer]), self.positions[layer], self.ends[layer], self.fading_weights[layer],
+                self.constant.get(layer), self.constant_count[layer])
         loss = gram_loss(grams, self.targets, LAYER_WEIGHTS)
         if self.region_layers:
             loss = loss + self.region_weight * gram_loss(
