@@ -3,6 +3,7 @@ import re
 import pytest
 
 from deeptiling import PRESETS, Options
+from deeptiling.config import Schedule
 from deeptiling.errors import InvalidParameter
 
 
@@ -38,3 +39,13 @@ def test_overrides():
 def test_bad_options_name_the_parameter(kwargs, message):
     with pytest.raises(InvalidParameter, match=re.escape(message)):
         Options(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"region_fade": -2.0}, "region_fade: got -2.0, expected a number >= 0"),
+    ({"region_fade": float("nan")}, "region_fade: got nan, expected a number >= 0"),
+    ({"region_weight": -1.0}, "region_weight: got -1.0, expected a number >= 0"),
+])
+def test_bad_schedules_name_the_parameter(kwargs, message):
+    with pytest.raises(InvalidParameter, match=re.escape(message)):
+        Schedule(**kwargs)

@@ -31,6 +31,11 @@ def _check_positive(name: str, value: float) -> None:
         raise invalid(name, value, "a positive number")
 
 
+def _check_non_negative(name: str, value: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        raise invalid(name, value, "a number >= 0")
+
+
 def option(default, help: str, choices: tuple[str, ...] | None = None, metavar: str | None = None,
            none: str | None = None):
     """A dataclass field whose help text (the field's documentation) and choices the CLI reuses; `none`: the
@@ -53,6 +58,8 @@ class Schedule:
     def __post_init__(self):
         _check_choice("optimizer", self.optimizer, OPTIMIZERS)
         _check_positive("learning_rate", self.learning_rate)
+        _check_non_negative("region_weight", self.region_weight)
+        _check_non_negative("region_fade", self.region_fade)
         if not self.scales or any(not isinstance(s, int) or s < 1 for s in self.scales):
             raise invalid("scales", self.scales, "positive integers, e.g. 4,2,1")
         if list(self.scales) != sorted(self.scales, reverse=True):
@@ -116,10 +123,8 @@ class Options:
         if self.iterations is not None and any(not isinstance(n, int) or n < 1 for n in self.iterations):
             raise invalid("iterations", self.iterations, "positive integers")
         for name in ("region_weight", "spectrum_weight"):
-            value = getattr(self, name)
-            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
-                                      or not math.isfinite(value) or value < 0):
-                raise invalid(name, value, "a number >= 0")
+            if getattr(self, name) is not None:
+                _check_non_negative(name, getattr(self, name))
         for name in ("learning_rate", "time_limit", "alpha"):
             if getattr(self, name) is not None:
                 _check_positive(name, getattr(self, name))
