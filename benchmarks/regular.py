@@ -1,9 +1,11 @@
-"""Regular textures (issue 12): extend right with the spectrum term off (the default) and automatic
-(`--spectrum-weight auto`), side by side, on
+"""Regular textures (issue 12): extend right with a term for regular textures off and automatic, side by
+side: the shifted Gram matrices (`--shift-weight`, automatic by default) or the spectrum term
+(`--spectrum-weight`, off by default), the other term off. On
 constructed regular textures (a grid, bricks, a weave, with noise and a little perspective), the shared regular
 ones and the shared stochastic ones; with every texture's measured regularity (what sets the weight).
 
-    python benchmarks/regular.py --shared ../shared/textures [--only NAME ...] [--size 256] [--out DIR]
+    python benchmarks/regular.py --shared ../shared/textures [--term shift|spectrum] [--only NAME ...]
+                                 [--size 256] [--out DIR]
     python benchmarks/regular.py --shared ../shared/textures --regularity     # the measure alone, no synthesis
 
 Per texture and setting: gram, swd, lbp, copy, the seam band, the new tile's regularity (log spectrum distance
@@ -91,11 +93,13 @@ def exemplars(shared: Path, size: int, only: list[str] | None) -> dict[str, tupl
     return {k: v for k, v in found.items() if only is None or k in only}
 
 
-def run_one(name: str, pixels: np.ndarray, weight: float | None, out: Path | None) -> dict:
+def run_one(name: str, pixels: np.ndarray, term: str, weight: float | None, out: Path | None) -> dict:
+    """Extend `pixels` right with `term` ("shift" or "spectrum") at `weight` (None: automatic), the other off."""
     import deeptiling
     from deeptiling.evaluation import evaluate
 
-    options = deeptiling.Options(spectrum_weight=weight)
+    other = "spectrum" if term == "shift" else "shift"
+    options = deeptiling.Options(**{f"{term}_weight": weight, f"{other}_weight": 0.0})
     start = time.perf_counter()
     session = deeptiling.Session(pixels, options)
     result = session.extend(deeptiling.ExtendSpec("right"))
@@ -105,7 +109,7 @@ def run_one(name: str, pixels: np.ndarray, weight: float | None, out: Path | Non
     if out is not None:
         deeptiling.save(result.pixels, out / f"{name}_{'off' if weight == 0 else 'auto'}.png")
     seam = evaluation.seams[0]
-    return {"weight": session.spectrum_weight, "seconds": seconds, "gram": evaluation.gram, "swd": evaluation.swd,
+    return {"weight": getattr(session, f"{term}_weight"), "seconds": seconds, "gram": evaluation.gram, "swd": evaluation.swd,
             "lbp": evaluation.lbp, "copy": evaluation.copy, "seam": evaluation.seam_worst,
             "regularity": evaluation.regularity, "continuity": seam.continuity,
             "continuity_exemplar": seam.continuity_exemplar}
@@ -115,6 +119,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--shared", type=Path, required=True)
     parser.add_argument("--size", type=int, default=256)
+    parser.add_argument("--term", choices=("shift", "spectrum"), default="shift",
+                        help="the term compared off and automatic (default: shift)")
     parser.add_argument("--only", nargs="+")
     parser.add_argument("--out", type=Path)
     parser.add_argument("--regularity", action="store_true",
@@ -122,22 +128,22 @@ def main() -> None:
     args = parser.parse_args()
     import torch
 
-    from deeptiling.spectrum import automatic_weight, peak_share
+    from deeptiling.spectrum import peak_share, regular_weight
 
     found = exemplars(args.shared, args.size, args.only)
     if args.regularity:
         rows = []
         for name, (kind, pixels) in found.items():
             grey = torch.from_numpy(pixels[..., :3].astype(np.float32).mean(2) / 255)
-            rows.append([name, kind, f"{peak_share(grey):.3f}", f"{automatic_weight(grey):.2f}"])
-        table(["texture", "kind", "peak share", "automatic weight"], rows)
+            rows.append([name, kind, f"{peak_share(grey):.3f}", f"{regular_weight(grey):.2f}"])
+        table(["texture", "kind", "peak share", "regular weight (0..1)"], rows)
         return
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
     rows, ratios = [], {k: [] for k in ("gram", "swd", "lbp", "seam")}
     for name, (kind, pixels) in found.items():
-        off = run_one(name, pixels, 0.0, args.out)
-        auto = run_one(name, pixels, None, args.out)
+        off = run_one(name, pixels, args.term, 0.0, args.out)
+        auto = run_one(name, pixels, args.term, None, args.out)
         for setting, r in (("off", off), ("auto", auto)):
             rows.append([name, kind, setting, f"{r['weight']:.2f}", f"{r['seconds']:.0f}", f"{r['gram']:.3e}",
                          f"{r['swd']:.3e}", f"{r['lbp']:.4f}", f"{r['copy']:.3f}", f"{r['seam']:.2f}",
@@ -146,7 +152,7 @@ def main() -> None:
         if kind == "stochastic":
             for k in ratios:
                 ratios[k].append(auto[k] / off[k])
-    table(["texture", "kind", "spectrum", "weight", "s", "gram", "swd", "lbp", "copy", "seam", "regularity",
+    table(["texture", "kind", args.term, "weight", "s", "gram", "swd", "lbp", "copy", "seam", "regularity",
            "continuity (exemplar)"], rows)
     if any(ratios.values()):
         print("\nstochastic textures, automatic over off, median: " +

@@ -10,7 +10,7 @@ from scipy import ndimage
 from conftest import TINY, stripes
 from deeptiling import DeeptilingError, ExtendSpec, Options, Session
 from deeptiling.layouts import extend_layout
-from deeptiling.spectrum import (SPECTRUM_WEIGHT, automatic_weight, modulus, peak_share, spectrum_loss,
+from deeptiling.spectrum import (SPECTRUM_WEIGHT, modulus, peak_share, regular_weight, spectrum_loss,
                                  spectrum_view)
 
 
@@ -34,12 +34,12 @@ def test_a_grid_is_regular_and_noise_is_not():
     y, x = np.mgrid[0:64, 0:64]
     grid = torch.from_numpy(np.where((x % 16 < 2) | (y % 16 < 2), 0.1, 0.9).astype(np.float32))
     noise = torch.rand(64, 64, generator=torch.Generator().manual_seed(0))
-    assert peak_share(grid) > 0.5 and automatic_weight(grid) == SPECTRUM_WEIGHT
-    assert peak_share(noise) < 0.01 and automatic_weight(noise) == 0
+    assert peak_share(grid) > 0.5 and regular_weight(grid) == 1
+    assert peak_share(noise) < 0.01 and regular_weight(noise) == 0
     # Soft structure is not regular either. (Known limit: blurred far more, sigma 6 at 64 px, the spectrum
     # falls over 20-fold between neighbouring frequencies and reads as peaks: peak share 0.26.)
     blurred = torch.from_numpy(ndimage.gaussian_filter(noise.numpy(), 2))
-    assert automatic_weight(blurred) == 0
+    assert regular_weight(blurred) == 0
 
 
 

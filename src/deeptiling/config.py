@@ -103,6 +103,10 @@ class Options:
              "2016); auto: chosen from how regular the exemplar is (0 for stochastic ones). Off by default: on "
              "photographed regular textures it overlaid ghosts of the pattern (docs/benchmarks.md)",
         metavar="W|auto", none="auto")
+    shift_weight: float | None = option(
+        None, "weight of the shifted Gram matrices that keep a regular texture's rows and lines, in phase with "
+              "the original's (Berger and Memisevic 2017); auto: 10 for regular exemplars, 0 for stochastic "
+              "ones, chosen from the share of their spectrum in peaks", metavar="W|auto", none="auto")
     seam_correction: bool | None = option(
         None, "remove the cut at each seam in the gradient domain, in the new pixels only "
               "(default: the preset's, fast on, paper off)")
@@ -122,7 +126,7 @@ class Options:
             raise invalid("device", self.device, f"one of {', '.join(DEVICES)} (or cuda:N)")
         if self.iterations is not None and any(not isinstance(n, int) or n < 1 for n in self.iterations):
             raise invalid("iterations", self.iterations, "positive integers")
-        for name in ("region_weight", "spectrum_weight"):
+        for name in ("region_weight", "spectrum_weight", "shift_weight"):
             if getattr(self, name) is not None:
                 _check_non_negative(name, getattr(self, name))
         for name in ("learning_rate", "time_limit", "alpha"):

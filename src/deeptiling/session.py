@@ -21,11 +21,12 @@ from .events import Callback, TileFinished, TileStarted, ignore
 from .hardware import available_memory, resolve
 from .initialization import paper_alpha
 from .layouts import Box, Placement, extend_layout, tileable_layout
-from .statistics import gram, gram_loss, layer_position_weights, reached
+from .statistics import (feature_rows, gram, gram_loss, layer_position_weights, reached, shift_mask,
+                         shifted_gram)
 from .metrics import centre_crop
-from .spectrum import automatic_weight, modulus, spectrum_view
-from .synthesis import (LAYER_WEIGHTS, REGION_FADE, Layout, SpectrumTerm, covered, downsample, synthesize,
-                        synthesized_box)
+from .spectrum import SPECTRUM_WEIGHT, modulus, regular_weight, spectrum_view
+from .synthesis import (LAYER_WEIGHTS, REGION_FADE, SHIFT_LAYERS, SHIFT_WEIGHT, SHIFTS, Layout, ShiftTerm,
+                        SpectrumTerm, covered, downsample, synthesize, synthesized_box)
 from .material import Map, Material, as_material
 from .texture import Texture
 from .wang import BORDER, WangSet, complete_set
@@ -92,10 +93,14 @@ class Session:
             raise DeeptilingError(f"exemplar: too little known texture; it needs at least one fully known {s}x{s} "
                                   "block (pass another image with --exemplar)")
         self.exemplar = self.material.rgb()
-        # Regular textures get the spectrum term; a fill learning from its own image has holes in its spectrum.
-        self.spectrum_weight = options.spectrum_weight if options.spectrum_weight is not None else \
-            0.0 if self.known is not None else automatic_weight(self.exemplar[:3].mean(0))
+        # The terms for regular textures, where their weights are automatic: on for regular exemplars, off for
+        # stochastic ones; a fill learning from its own image has holes in its spectrum and statistics.
+        regular = regular_weight(self.exemplar[:3].mean(0)) if self.known is None and (
+            options.spectrum_weight is None or options.shift_weight is None) else 0.0
+        self.spectrum_weight = SPECTRUM_WEIGHT * regular if options.spectrum_weight is None else options.spectrum_weight
+        self.shift_weight = SHIFT_WEIGHT * regular if options.shift_weight is None else options.shift_weight
         self._targets: dict[tuple[int, bool], dict[str, Tensor]] = {}
+        self._shift_targets: dict[int, dict] = {}
         memory_format = torch.channels_last if self.compute.channels_last else torch.contiguous_format
         self._network = self.encoder.to(self.compute.device, memory_format=memory_format)  # fp32: reported losses
         self._working = self.compute.working(self._network)  # what synthesis runs
@@ -154,7 +159,8 @@ class Session:
             schedule = dataclasses.replace(schedule, region_fade=REGION_FADE)
         try:
             rgb = synthesize(layout, self.targets, self._working, self.compute, schedule, self.options, alpha,
-                             callback, self.options.seed if seed is None else seed, self._spectrum)
+                             callback, self.options.seed if seed is None else seed, self._spectrum,
+                             self._shift if self.shift_weight > 0 else None)
         except (torch.OutOfMemoryError, MemoryError, RuntimeError) as e:
             if not isinstance(e, (torch.OutOfMemoryError, MemoryError)) and "alloc" not in str(e).lower():
                 raise
@@ -163,6 +169,26 @@ class Session:
                 f"memory: out of memory synthesizing a {width}x{height} canvas on {self.compute.describe()}; "
                 "use grow for large outputs (it works tile by tile) or pass a smaller --tile") from None
         return self.material.constrain(rgb, layout.synth)
+
+    def _shift(self, scale: int) -> ShiftTerm:
+        """The shifted Gram term at downsampling factor `scale`: the exemplar's shifted Gram matrices there
+        (`synthesis.SHIFTS` at `SHIFT_LAYERS`), computed once per scale."""
+        if scale not in self._shift_targets:
+            size = (self.texture.height // scale, self.texture.width // scale)
+            image = downsample(self.exemplar, size).to(self.compute.device)[None]
+            known = torch.ones(size, dtype=torch.bool) if self.known is None else covered(self.known, size)
+            with torch.no_grad():
+                features = self._working(image, SHIFT_LAYERS)
+            targets = {}
+            for layer in SHIFT_LAYERS:
+                valid = layer_position_weights(known, self.encoder.stride(layer)) > 0
+                rows = feature_rows(features[layer])
+                for delta in SHIFTS:
+                    mask = shift_mask(valid, delta)
+                    if mask.any():  # a shift as long as the exemplar has no pair
+                        targets[layer, delta] = shifted_gram(rows, valid.shape, mask.to(rows.device), delta)
+            self._shift_targets[scale] = targets
+        return ShiftTerm(self._shift_targets[scale], self.shift_weight)
 
     def _spectrum(self, stage: Layout, scale: int) -> SpectrumTerm | None:
         """The spectrum term of a stage whose new pixels fill a box no larger than the exemplar at that scale:

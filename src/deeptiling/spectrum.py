@@ -27,12 +27,13 @@ from torch import Tensor
 PEAK_RATIO = 20.0
 # Frequencies this close to 0 (periods longer than a third of the image) are left out.
 LOWEST_FREQUENCY = 3
-# `peak_share` between these values maps to a weight of 0 to 1 (times SPECTRUM_WEIGHT). Measured at 256x256
+# `peak_share` between these values maps to `regular_weight` 0 to 1. Measured at 256x256
 # (benchmarks/regular.py --regularity): the shared stochastic textures 0.000-0.035; constructed grids, bricks
 # and weaves 0.87-0.96; embark_bricks 0.48, swl_input 0.50; embark_4 and 5 (loosely packed dots) 0.002.
 # Known limit: a texture blurred so far that its spectrum falls 20-fold between neighbouring frequencies reads
-# as peaks (noise blurred by sigma 6 at 64 px: 0.26); --spectrum-weight 0 turns the term off.
+# as peaks (noise blurred by sigma 6 at 64 px: 0.26); --shift-weight 0 turns the shifted term off.
 REGULAR_FROM, REGULAR_AT = 0.05, 0.3
+# The spectrum term's weight for a regular exemplar (`--spectrum-weight auto`).
 SPECTRUM_WEIGHT = 1.0
 
 
@@ -87,8 +88,9 @@ def peak_share(grey: Tensor) -> float:
     return float(power[peaks].sum() / max(power[counted].sum(), 1e-30))
 
 
-def automatic_weight(grey: Tensor) -> float:
-    """The spectrum term's weight for an exemplar (H, W): 0 for stochastic textures, which Gram matrices
-    serve well and the term would only constrain, up to SPECTRUM_WEIGHT for regular ones."""
+def regular_weight(grey: Tensor) -> float:
+    """How regular an exemplar (H, W) is, as the factor of the terms for regular textures (the spectrum term,
+    the shifted Gram matrices): 0 for stochastic textures, which Gram matrices serve well and the terms would
+    only constrain, up to 1 for regular ones."""
     share = (peak_share(grey) - REGULAR_FROM) / (REGULAR_AT - REGULAR_FROM)
-    return SPECTRUM_WEIGHT * min(1.0, max(0.0, share))
+    return min(1.0, max(0.0, share))

@@ -80,6 +80,29 @@ def gram_of_parts(rows: Tensor, positions: Tensor, ends: tuple[int, int], fading
     return whole, own / (ends[0] + fading_weights.sum()).clamp_min(1e-12)
 
 
+def shift_mask(valid: Tensor, shift: tuple[int, int], wrap: bool = False) -> Tensor:
+    """The positions p of a layer's grid `valid` (h, w) bool whose pair (p, p + `shift`) is wholly valid; on a
+    torus (`wrap`) the shift wraps around the edges, else pairs reaching past an edge are left out."""
+    h, w = valid.shape
+    mask = valid & valid.roll((-shift[0], -shift[1]), (0, 1))
+    if not wrap:
+        y, x = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+        mask &= (y + shift[0] < h) & (y + shift[0] >= 0) & (x + shift[1] < w) & (x + shift[1] >= 0)
+    return mask
+
+
+def shifted_gram(rows: Tensor, size: tuple[int, int], mask: Tensor, shift: tuple[int, int]) -> Tensor:
+    """The correlation of features with their own translation (Berger and Memisevic 2017, "Incorporating
+    long-range consistency in CNN-based texture generation"): sum over the pairs (p, p + shift) that `mask`
+    (h, w) keeps (see `shift_mask`) of f_p f_(p+shift)^T, divided by their number. `rows` (h*w, C) as
+    `feature_rows` gives them, of a grid of `size` (h, w). The shift 0 is the Gram matrix (eq. 1); a shift
+    keeps where features occur relative to each other, which holds a regular texture's period and phase."""
+    grid = rows.view(*size, rows.shape[1])
+    moved = grid.roll((-shift[0], -shift[1]), (0, 1)).view_as(rows)  # moved[p] = rows[p + shift]
+    weight = mask.flatten().to(rows.dtype)[:, None]
+    return (rows * weight).T @ moved / weight.sum().clamp_min(1)
+
+
 def fade_in(known: Tensor, distance: float, wrap: bool = False) -> Tensor:
     """min(1, d / `distance`) per pixel of `known` (H, W), with d the Euclidean distance to the nearest known
     pixel (on a torus with `wrap`); all ones where nothing is known. 0 on known pixels."""

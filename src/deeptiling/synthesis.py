@@ -19,7 +19,7 @@ from .initialization import mirror_source, noise_init, seam_init
 from .poisson import SEAM_DECAY, seam_correction
 from .spectrum import spectrum_loss, spectrum_view
 from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, fade_in, feature_rows, gram_loss, gram_of_parts,
-                         layer_position_weights, reached)
+                         layer_position_weights, reached, shift_mask, shifted_gram)
 
 LAYER_WEIGHTS = dict(zip(PAPER_LAYERS, PAPER_WEIGHTS))
 LBFGS_HISTORY = 50
@@ -38,7 +38,16 @@ RANGE_PENALTY = 1.0
 # 1.81) and gram 0.99x, 1.08x, 1.9x the hard edge's: 4 keeps the statistics. In extend (8 px) it did not lower the
 # seams and raised the median gram 1.7x, so extend keeps the hard edge.
 REGION_FADE = 4.0
-
+# The shifted Gram term for regular textures (`ShiftTerm`): its layers, its shifts in each layer's cells (at
+# pool1 4 to 16 pixels, at pool4 32 to 128) and its weight for a regular exemplar (`--shift-weight auto`). It
+# runs at the coarsest stage only, where the rows and lines are laid out; the finer stages keep them. Measured
+# on constructed bricks, a weave and swl_input (benchmarks/regular.py, docs/benchmarks.md): at every stage it
+# gave the same rows and lines at 1.7-1.8x the cost of no term, at the coarsest stage only 1.2x. Without pool1
+# the rows broke up towards the tile's far edge (swd 2.5x); shifts of 1 and 2 cells alone left them breaking
+# within 100 px; weights 30 and 100 looked as 10 did.
+SHIFT_LAYERS = ("pool1", "pool2", "pool3", "pool4")
+SHIFTS = ((0, 2), (2, 0), (0, 4), (4, 0), (0, 8), (8, 0))
+SHIFT_WEIGHT = 10.0
 
 @dataclass(frozen=True)
 class Layout:
@@ -76,6 +85,15 @@ class SpectrumTerm:
 
     boxes: tuple[tuple[int, int, int, int], ...]  # (y0, y1, x0, x1), all of one size
     target: Tensor  # (K, h, w): the modulus of the exemplar's `spectrum_view` at the boxes' size
+    weight: float
+
+
+@dataclass(frozen=True)
+class ShiftTerm:
+    """Berger and Memisevic's shifted Gram matrices (`statistics.shifted_gram`) of a stage's merged image,
+    matched to the exemplar's at the same scale."""
+
+    targets: dict[tuple[str, tuple[int, int]], Tensor]  # (layer, shift in its cells) -> the exemplar's matrix
     weight: float
 
 
@@ -133,7 +151,7 @@ class Objective:
 
     def __init__(self, layout: Layout, targets: dict[str, Tensor], encoder: Encoder, compute: Compute,
                  region_weight: float = 0.0, spectrum: SpectrumTerm | None = None,
-                 region_fade: float = 0.0):
+                 region_fade: float = 0.0, shift: ShiftTerm | None = None):
         self.layout = layout
         self.region_weight = region_weight
         # Departure (regular textures): Liu et al.'s spectrum term on the new tile, weighted by how regular
@@ -164,8 +182,10 @@ class Objective:
         # `gram_of_parts`): the cells wholly synthesized, those of them the region term fades in, and the other
         # cells wholly valid.
         deepest = max(LAYER_WEIGHTS, key=encoder.names.index)
-        # On a torus every position may see a synthesized pixel through the wrap: no crop.
-        self.crop = (0, layout.size[0], 0, layout.size[1]) if layout.wrap else receptive_crop(
+        # On a torus every position may see a synthesized pixel through the wrap: no crop. Nor with the shifted
+        # term, whose pairs reach across the crop's edge.
+        whole = layout.wrap or shift is not None
+        self.crop = (0, layout.size[0], 0, layout.size[1]) if whole else receptive_crop(
             moving, encoder.stride(deepest) + 2 * encoder.halo(deepest), encoder.stride(deepest))
         y0, y1, x0, x1 = self.crop
         static = None
@@ -200,6 +220,15 @@ class Objective:
         # so a second term matches the statistics of the synthesized positions alone, at the layers where
         # they fill whole cells.
         self.region_layers = [layer for layer in LAYER_WEIGHTS if region_weight > 0 and self.ends[layer][1]]
+        # Departure (regular textures): Berger and Memisevic's shifted Gram matrices of the merged image, over
+        # the pairs of valid positions; the pairs that straddle the seam hold the new pixels' pattern in phase
+        # with the original's. The paper has Gram matrices only.
+        self.shift, self.shift_masks = shift, {}
+        for layer, delta in {} if shift is None else shift.targets:
+            valid = layer_position_weights(layout.valid, encoder.stride(layer)) > 0
+            mask = shift_mask(valid, delta, layout.wrap)
+            if mask.any():
+                self.shift_masks[layer, delta] = mask.to(device)
 
     def values(self, canvas: Tensor) -> Tensor:
         """The free variable of a canvas (C, H, W): its synthesized pixels' values, (C, n) in raster order.
@@ -236,15 +265,22 @@ class Objective:
         y0, y1, x0, x1 = self.crop
         image = self.image(free)
         features = self.encoder(self._prepared(image[:, y0:y1, x0:x1]), tuple(LAYER_WEIGHTS), self.layout.wrap)
-        grams, region = {}, {}
+        grams, region, rows = {}, {}, {}
         for layer in LAYER_WEIGHTS:
+            rows[layer] = feature_rows(features[layer])
             grams[layer], region[layer] = gram_of_parts(
-                feature_rows(features[layer]), self.positions[layer], self.ends[layer], self.fading_weights[layer],
+                rows[layer], self.positions[layer], self.ends[layer], self.fading_weights[layer],
                 self.constant.get(layer), self.constant_count[layer])
         loss = gram_loss(grams, self.targets, LAYER_WEIGHTS)
         if self.region_layers:
             loss = loss + self.region_weight * gram_loss(
                 region, self.targets, {layer: LAYER_WEIGHTS[layer] for layer in self.region_layers})
+        if self.shift_masks:  # eq. (2)'s form over (layer, shift) pairs, each layer's weight shared by its shifts
+            shifted = {(layer, delta): shifted_gram(rows[layer], features[layer].shape[2:], mask, delta)
+                       for (layer, delta), mask in self.shift_masks.items()}
+            shares = {key: sum(k[0] == key[0] for k in shifted) for key in shifted}
+            loss = loss + self.shift.weight * gram_loss(
+                shifted, self.shift.targets, {key: LAYER_WEIGHTS[key[0]] / n for key, n in shares.items()})
         if self.spectrum is not None:
             terms = [spectrum_loss(spectrum_view(image[:, by0:by1, bx0:bx1].float()), self.spectrum.target)
                      for by0, by1, bx0, bx1 in self.spectrum.boxes]
@@ -276,11 +312,13 @@ def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator)
 
 
 def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, schedule: Schedule,
-               options: Options, alpha: float, callback: Callback, seed: int, spectrum_at=None) -> Tensor:
+               options: Options, alpha: float, callback: Callback, seed: int, spectrum_at=None,
+               shift_at=None) -> Tensor:
     """Optimize `layout`'s synthesized pixels coarse to fine; returns the full-resolution canvas.
 
-    `targets_at(scale)` gives the exemplar's Gram matrices at that downsampling factor, and `spectrum_at(stage,
-    scale)`, if given, the stage's `SpectrumTerm` or None. Stages whose canvas
+    `targets_at(scale)` gives the exemplar's Gram matrices at that downsampling factor, `spectrum_at(stage,
+    scale)`, if given, the stage's `SpectrumTerm` or None, and `shift_at(scale)`, if given, the coarsest
+    stage's `ShiftTerm`. Stages whose canvas
     would be smaller than the encoder's minimum are skipped. With `options.time_limit` the best canvas so far
     is kept when time runs out and upsampled to full resolution. `schedule.seam_correction` then applies the
     gradient-domain seam correction. `seed` seeds the init's noise.
@@ -304,7 +342,8 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         stage = Layout(torch.where(stage.valid, stage.canvas, free.cpu()), stage.known, stage.synth, layout.wrap)
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
         objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight,
-                              None if spectrum_at is None else spectrum_at(stage, scale), schedule.region_fade)
+                              None if spectrum_at is None else spectrum_at(stage, scale), schedule.region_fade,
+                              None if shift_at is None or index else shift_at(scale))  # see SHIFT_LAYERS
         values = objective.values(free.to(compute.device))
         if deadline is None or time.perf_counter() < deadline:
             values = _optimize(objective, values, schedule, iterations,
