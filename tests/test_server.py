@@ -65,7 +65,7 @@ def test_tiles_count_whole_and_the_current_one_by_its_stages():
     assert (p.tile, p.tiles, p.fraction, p.eta) == (2, 4, 0.5, pytest.approx(10.0))
     p = advance(advance(p, StageStarted(0, 1, 1, (8, 8), 10), costs, 11.0), Step(0, 1, 5, 10, 1.0, 1.0), costs, 11.0)
     assert p.fraction == pytest.approx(2.5 / 4)
-    assert advance(p, TileFinished(2, 4, 1.0, 2.0), costs, 12.0).fraction == pytest.approx(3 / 4)
+    assert advance(p, TileFinished(2, 4, 2.0), costs, 12.0).fraction == pytest.approx(3 / 4)
 
 
 # The queue, with work functions of its own ----------------------------------------------------------------------

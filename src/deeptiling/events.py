@@ -48,10 +48,11 @@ class TileStarted:
 
 @dataclass(frozen=True)
 class TileFinished:
+    """A tile of a multi-tile job is done and stored."""
+
     index: int
     tiles: int
-    loss: float  # fp32 loss of the tile's window
-    seconds: float
+    seconds: float  # how long it took
 
 
 Event = Union[StageStarted, Step, TiledJobStarted, TileStarted, TileFinished]

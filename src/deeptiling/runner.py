@@ -21,9 +21,9 @@ from .layouts import Box
 from .plan import tile_seed, window_of
 from .store import Job, Location
 
-# (pixels, known, synth, seed, callback) -> fp32 loss: synthesize the `synth` pixels of a window of stacked
+# (pixels, known, synth, seed, callback): synthesize the `synth` pixels of a window of stacked
 # canvas `pixels` in place, beside the `known` ones, from noise seeded by `seed`, reporting through `callback`.
-WindowSynthesis = Callable[[np.ndarray, np.ndarray, np.ndarray, int, Callback], float]
+WindowSynthesis = Callable[[np.ndarray, np.ndarray, np.ndarray, int, Callback], None]
 # How many times Dask reruns a tile whose task failed; a lost worker is rescheduled apart from these.
 RETRIES = 2
 
@@ -41,7 +41,6 @@ class TileJob:
 @dataclass(frozen=True)
 class TileResult:
     index: int
-    loss: float  # fp32 loss of the tile's window; nan when nothing in it was missing
     started: float  # wall-clock times (time.time()) on the machine that ran it
     finished: float
 
@@ -61,13 +60,12 @@ def make_tile(job: TileJob, index: int, callback: Callback = ignore, *after: Til
     synth = np.zeros_like(known)
     synth[inside] = True
     synth &= ~known
-    loss = float("nan")
     if synth.any():
-        loss = job.synthesize(pixels, known, synth, tile_seed(job.seed, index), callback)
+        job.synthesize(pixels, known, synth, tile_seed(job.seed, index), callback)
         canvas.write(tile, pixels[inside], (known | synth)[inside])
     store.mark_done(index)
-    result = TileResult(index, loss, started, time.time())
-    callback(TileFinished(index, len(job.tiles), loss, result.finished - started))
+    result = TileResult(index, started, time.time())
+    callback(TileFinished(index, len(job.tiles), result.finished - started))
     return result
 
 
@@ -116,7 +114,7 @@ def _on_cluster(client, tasks: list, tiles: int, callback: Callback) -> list[Til
         for future in as_completed(futures):
             result = future.result()
             results.append(result)
-            callback(TileFinished(result.index, tiles, result.loss, result.finished - result.started))
+            callback(TileFinished(result.index, tiles, result.finished - result.started))
     finally:
         client.cancel(futures)
     return results

@@ -289,10 +289,10 @@ class Session:
                 return saved
             t0 = time.perf_counter()
             callback(TileStarted(index, total, (0, 0, pixels.shape[1], pixels.shape[0])))
-            loss = synthesize(pixels, known, ~known, plan.tile_seed(self.options.seed, index), callback)
+            synthesize(pixels, known, ~known, plan.tile_seed(self.options.seed, index), callback)
             if job is not None:
                 job.save_piece(index, pixels)
-            callback(TileFinished(index, total, loss, time.perf_counter() - t0))
+            callback(TileFinished(index, total, time.perf_counter() - t0))
             return pixels
 
         # An edge strip is the middle 2B of a window `depth` deep across the edge, synthesized around the corner
@@ -453,7 +453,7 @@ class Session:
 
 class Windows:
     """A session's `runner.WindowSynthesis`: synthesize the `synth` pixels of a window of stacked `pixels` (in
-    `like`'s format) in place, beside the `known` ones; returns the window's fp32 loss.
+    `like`'s format) in place, beside the `known` ones.
 
     It pickles without its session, so a cluster can send it to workers: a worker then builds its own from the
     exemplar and options, once, on its first window (loading the weights itself unless the session was given
@@ -470,14 +470,13 @@ class Windows:
         return {**self.__dict__, "_session": None}
 
     def __call__(self, pixels: np.ndarray, known: np.ndarray, synth: np.ndarray, seed: int,
-                 callback: Callback = ignore) -> float:
+                 callback: Callback = ignore) -> None:
         if self._session is None:
             self._session = Session(self.exemplar, self.options, self.encoder, self.known)
         session = self._session
         layout = Layout(self.like.rgb_of(pixels), torch.from_numpy(known), torch.from_numpy(synth))
         rgb = session.synthesize(layout, self.extent, callback, seed=seed, closed=self.closed, tiled=True)
         self.like.encode_into(pixels, rgb, synth)
-        return session.loss(rgb, layout.valid)
 
 
 def _inside(tile: Box, box: Box) -> bool:
