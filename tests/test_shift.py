@@ -10,7 +10,10 @@ from conftest import TINY
 from deeptiling import DeeptilingError, ExtendSpec, Options, Session
 from deeptiling.layouts import extend_layout
 from deeptiling.statistics import feature_rows, gram, shift_mask, shifted_gram
-from deeptiling.synthesis import SHIFT_LAYERS, SHIFT_WEIGHT, SHIFTS, Layout, Objective, ShiftTerm
+from deeptiling.config import PRESETS
+from deeptiling.synthesis import SHIFT_LAYERS, SHIFTS, Layout, Objective, ShiftTerm
+
+SHIFT_WEIGHT = PRESETS["fast"].shift_weight
 from test_spectrum import grid_pixels
 
 
@@ -106,7 +109,10 @@ def test_on_a_torus_the_pairs_wrap_around(encoder):
 
 def test_the_weight_is_automatic_for_regular_exemplars_and_stochastic_ones_are_unchanged(encoder):
     auto = dataclasses.replace(TINY, iterations=(3,))
-    assert Options().shift_weight is None  # automatic by default
+    assert Options().shift_weight is None and SHIFT_WEIGHT == 10  # automatic by default
+    paper = Session(grid_pixels(), dataclasses.replace(auto, preset="paper", scales=None, iterations=None),
+                    encoder=encoder)
+    assert paper.shift_weight == 0  # the published recipe has Gram matrices only
     assert Session(grid_pixels(), auto, encoder=encoder).shift_weight == SHIFT_WEIGHT
     noise = np.random.default_rng(3).integers(0, 256, (48, 48, 3), dtype=np.uint8)
     stochastic = Session(noise, auto, encoder=encoder)
@@ -120,7 +126,7 @@ def test_the_weight_is_automatic_for_regular_exemplars_and_stochastic_ones_are_u
 
 def test_the_term_pulls_the_new_tile_s_shifted_statistics_towards_the_exemplar_s(encoder):
     def shifted_loss(weight: float) -> float:
-        options = dataclasses.replace(TINY, shift_weight=weight, iterations=(30,))
+        options = dataclasses.replace(TINY, shift_weight=weight, histogram_weight=0.0, iterations=(30,))
         session = Session(grid_pixels(), options, encoder=encoder)
         result = session.extend(ExtendSpec("right"))
         measure = dataclasses.replace(session._shift(1), weight=1.0)

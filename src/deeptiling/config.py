@@ -53,6 +53,9 @@ class Schedule:
     iterations: tuple[int, ...] = option((120, 80, 32), "optimizer iterations of each stage")
     region_weight: float = option(1.0, "weight of matching the new pixels' own statistics (0: the paper's)")
     region_fade: float = option(0.0, "pixels over which that term fades in from the known pixels (0: a hard edge)")
+    histogram_weight: float = option(1.0, "weight of matching the new pixels' colour histogram (0: the paper's)")
+    shift_weight: float = option(10.0, "weight of the shifted Gram matrices for a regular exemplar, times how "
+                                       "regular it is (0: the paper's)")
     seam_correction: bool = option(True, "remove the cut at each seam in the gradient domain")
 
     def __post_init__(self):
@@ -60,6 +63,8 @@ class Schedule:
         _check_positive("learning_rate", self.learning_rate)
         _check_non_negative("region_weight", self.region_weight)
         _check_non_negative("region_fade", self.region_fade)
+        _check_non_negative("histogram_weight", self.histogram_weight)
+        _check_non_negative("shift_weight", self.shift_weight)
         if not self.scales or any(not isinstance(s, int) or s < 1 for s in self.scales):
             raise invalid("scales", self.scales, "positive integers, e.g. 4,2,1")
         if list(self.scales) != sorted(self.scales, reverse=True):
@@ -77,7 +82,8 @@ PRESETS = {
     # Previews: the same recipe with fewer iterations; measured at 0.45x fast's cost (docs/benchmarks.md).
     "draft": Schedule(iterations=(60, 20, 8)),
     # As published: Adam, lr 5e-4, 100 000 iterations at full resolution.
-    "paper": Schedule("adam", 5e-4, (1,), (100_000,), region_weight=0.0, seam_correction=False),
+    "paper": Schedule("adam", 5e-4, (1,), (100_000,), region_weight=0.0, histogram_weight=0.0, shift_weight=0.0,
+                      seam_correction=False),
 }
 
 
@@ -98,6 +104,9 @@ class Options:
     region_weight: float | None = option(
         None, "weight of matching the new pixels' own statistics besides the merged image's; 0 is the paper's "
               "(default: the preset's, fast 1, paper 0)", metavar="W")
+    histogram_weight: float | None = option(
+        None, "weight of matching the new pixels' colour histogram, which Gram matrices do not pin "
+              "(default: the preset's, fast 1, paper 0)", metavar="W")
     spectrum_weight: float | None = option(
         0.0, "weight of the spectrum constraint that holds a regular texture's period and orientation (Liu et al. "
              "2016); auto: chosen from how regular the exemplar is (0 for stochastic ones). Off by default: on "
@@ -105,8 +114,9 @@ class Options:
         metavar="W|auto", none="auto")
     shift_weight: float | None = option(
         None, "weight of the shifted Gram matrices that keep a regular texture's rows and lines, in phase with "
-              "the original's (Berger and Memisevic 2017); auto: 10 for regular exemplars, 0 for stochastic "
-              "ones, chosen from the share of their spectrum in peaks", metavar="W|auto", none="auto")
+              "the original's (Berger and Memisevic 2017); auto: the preset's (fast 10, paper 0) for regular "
+              "exemplars, 0 for stochastic ones, chosen from the share of their spectrum in peaks",
+        metavar="W|auto", none="auto")
     seam_correction: bool | None = option(
         None, "remove the cut at each seam in the gradient domain, in the new pixels only "
               "(default: the preset's, fast on, paper off)")
@@ -126,7 +136,7 @@ class Options:
             raise invalid("device", self.device, f"one of {', '.join(DEVICES)} (or cuda:N)")
         if self.iterations is not None and any(not isinstance(n, int) or n < 1 for n in self.iterations):
             raise invalid("iterations", self.iterations, "positive integers")
-        for name in ("region_weight", "spectrum_weight", "shift_weight"):
+        for name in ("region_weight", "histogram_weight", "spectrum_weight", "shift_weight"):
             if getattr(self, name) is not None:
                 _check_non_negative(name, getattr(self, name))
         for name in ("learning_rate", "time_limit", "alpha"):
@@ -144,7 +154,8 @@ class Options:
             base.iterations if len(base.scales) == len(scales) else (base.iterations[-1],))
         if len(iterations) == 1:
             iterations = iterations * len(scales)
-        overrides = {name: getattr(self, name) for name in ("learning_rate", "region_weight", "seam_correction")
+        overrides = {name: getattr(self, name) for name in ("learning_rate", "region_weight", "histogram_weight",
+                                                            "seam_correction")
                      if getattr(self, name) is not None}
         return replace(base, scales=tuple(scales), iterations=tuple(iterations), **overrides)
 

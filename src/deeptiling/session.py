@@ -21,12 +21,12 @@ from .events import Callback, TileFinished, TileStarted, ignore
 from .hardware import available_memory, resolve
 from .initialization import paper_alpha
 from .layouts import Box, Placement, extend_layout, tileable_layout
-from .statistics import (feature_rows, gram, gram_loss, layer_position_weights, reached, shift_mask,
-                         shifted_gram)
+from .statistics import (feature_rows, gram, gram_loss, histogram_directions, layer_position_weights, reached,
+                         shift_mask, shifted_gram)
 from .metrics import centre_crop
 from .spectrum import SPECTRUM_WEIGHT, modulus, regular_weight, spectrum_view
-from .synthesis import (LAYER_WEIGHTS, REGION_FADE, SHIFT_LAYERS, SHIFT_WEIGHT, SHIFTS, Layout, ShiftTerm,
-                        SpectrumTerm, covered, downsample, synthesize, synthesized_box)
+from .synthesis import (LAYER_WEIGHTS, REGION_FADE, SHIFT_LAYERS, SHIFTS, HistogramTerm, Layout,
+                        ShiftTerm, SpectrumTerm, covered, downsample, synthesize, synthesized_box)
 from .material import Map, Material, as_material
 from .texture import Texture
 from .wang import BORDER, WangSet, complete_set
@@ -98,9 +98,11 @@ class Session:
         regular = regular_weight(self.exemplar[:3].mean(0)) if self.known is None and (
             options.spectrum_weight is None or options.shift_weight is None) else 0.0
         self.spectrum_weight = SPECTRUM_WEIGHT * regular if options.spectrum_weight is None else options.spectrum_weight
-        self.shift_weight = SHIFT_WEIGHT * regular if options.shift_weight is None else options.shift_weight
+        self.shift_weight = self.schedule.shift_weight * regular if options.shift_weight is None else \
+            options.shift_weight
         self._targets: dict[tuple[int, bool], dict[str, Tensor]] = {}
         self._shift_targets: dict[int, dict] = {}
+        self._histograms: dict[int, HistogramTerm] = {}
         memory_format = torch.channels_last if self.compute.channels_last else torch.contiguous_format
         self._network = self.encoder.to(self.compute.device, memory_format=memory_format)  # fp32: reported losses
         self._working = self.compute.working(self._network)  # what synthesis runs
@@ -160,7 +162,8 @@ class Session:
         try:
             rgb = synthesize(layout, self.targets, self._working, self.compute, schedule, self.options, alpha,
                              callback, self.options.seed if seed is None else seed, self._spectrum,
-                             self._shift if self.shift_weight > 0 else None)
+                             self._shift if self.shift_weight > 0 else None,
+                             self._histogram if schedule.histogram_weight > 0 else None)
         except (torch.OutOfMemoryError, MemoryError, RuntimeError) as e:
             if not isinstance(e, (torch.OutOfMemoryError, MemoryError)) and "alloc" not in str(e).lower():
                 raise
@@ -189,6 +192,19 @@ class Session:
                         targets[layer, delta] = shifted_gram(rows, valid.shape, mask.to(rows.device), delta)
             self._shift_targets[scale] = targets
         return ShiftTerm(self._shift_targets[scale], self.shift_weight)
+
+    def _histogram(self, scale: int) -> HistogramTerm:
+        """The histogram term at downsampling factor `scale`: the exemplar's (known) pixels there, projected on
+        `histogram_directions` and sorted; computed once per scale."""
+        if scale not in self._histograms:
+            size = (self.texture.height // scale, self.texture.width // scale)
+            pixels = downsample(self.exemplar, size).flatten(1)
+            if self.known is not None:
+                pixels = pixels[:, covered(self.known, size).flatten()]
+            directions = histogram_directions(pixels.shape[0])
+            self._histograms[scale] = HistogramTerm(directions, (directions @ pixels).sort(1).values,
+                                                    self.schedule.histogram_weight)
+        return self._histograms[scale]
 
     def _spectrum(self, stage: Layout, scale: int) -> SpectrumTerm | None:
         """The spectrum term of a stage whose new pixels fill a box no larger than the exemplar at that scale:

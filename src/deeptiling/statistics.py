@@ -103,6 +103,29 @@ def shifted_gram(rows: Tensor, size: tuple[int, int], mask: Tensor, shift: tuple
     return (rows * weight).T @ moved / weight.sum().clamp_min(1)
 
 
+def histogram_directions(channels: int, random: int = 5) -> Tensor:
+    """The directions the histogram term projects a pixel's values (`channels` of them) on: each channel's own
+    axis, and `random` random unit directions (seed 0), which see how the channels vary together."""
+    mixed = torch.randn(random, channels, generator=torch.Generator().manual_seed(0))
+    return torch.cat([torch.eye(channels), mixed / mixed.norm(dim=1, keepdim=True)])
+
+
+def quantiles(sorted_values: Tensor, count: int) -> Tensor:
+    """(D, m) values sorted along each row, resampled to `count` equally spaced quantiles (linear
+    interpolation): the target of a set of `count` values."""
+    return F.interpolate(sorted_values[None], size=count, mode="linear", align_corners=True)[0]
+
+
+def histogram_loss(values: Tensor, directions: Tensor, target: Tensor) -> Tensor:
+    """The sliced 1-D Wasserstein-2 distance between the pixels `values` (C, n) and the exemplar's, whose
+    projections on `directions` (D, C) have the sorted quantiles `target` (D, n): the mean squared difference
+    of the sorted projections (Heitz et al. 2021, "A sliced Wasserstein loss for neural texture synthesis",
+    here on the pixels rather than on features). A histogram loss as Risser, Wilmot and Barnes (2017) add to
+    Gram matrices, which pin neither a texture's mean nor its spread, so that regions drift to flat or
+    saturated colours."""
+    return ((directions @ values).sort(1).values - target).pow(2).mean()
+
+
 def fade_in(known: Tensor, distance: float, wrap: bool = False) -> Tensor:
     """min(1, d / `distance`) per pixel of `known` (H, W), with d the Euclidean distance to the nearest known
     pixel (on a torus with `wrap`); all ones where nothing is known. 0 on known pixels."""

@@ -19,7 +19,7 @@ from .initialization import mirror_source, noise_init, seam_init
 from .poisson import SEAM_DECAY, seam_correction
 from .spectrum import spectrum_loss, spectrum_view
 from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, fade_in, feature_rows, gram_loss, gram_of_parts,
-                         layer_position_weights, reached, shift_mask, shifted_gram)
+                         histogram_loss, layer_position_weights, quantiles, reached, shift_mask, shifted_gram)
 
 LAYER_WEIGHTS = dict(zip(PAPER_LAYERS, PAPER_WEIGHTS))
 LBFGS_HISTORY = 50
@@ -38,8 +38,8 @@ RANGE_PENALTY = 1.0
 # 1.81) and gram 0.99x, 1.08x, 1.9x the hard edge's: 4 keeps the statistics. In extend (8 px) it did not lower the
 # seams and raised the median gram 1.7x, so extend keeps the hard edge.
 REGION_FADE = 4.0
-# The shifted Gram term for regular textures (`ShiftTerm`): its layers, its shifts in each layer's cells (at
-# pool1 4 to 16 pixels, at pool4 32 to 128) and its weight for a regular exemplar (`--shift-weight auto`). It
+# The shifted Gram term for regular textures (`ShiftTerm`): its layers and its shifts in each layer's cells (at
+# pool1 4 to 16 pixels, at pool4 32 to 128); its weight for a regular exemplar is `Schedule.shift_weight`. It
 # runs at the coarsest stage only, where the rows and lines are laid out; the finer stages keep them. Measured
 # on constructed bricks, a weave and swl_input (benchmarks/regular.py, docs/benchmarks.md): at every stage it
 # gave the same rows and lines at 1.7-1.8x the cost of no term, at the coarsest stage only 1.2x. Without pool1
@@ -47,7 +47,6 @@ REGION_FADE = 4.0
 # within 100 px; weights 30 and 100 looked as 10 did.
 SHIFT_LAYERS = ("pool1", "pool2", "pool3", "pool4")
 SHIFTS = ((0, 2), (2, 0), (0, 4), (4, 0), (0, 8), (8, 0))
-SHIFT_WEIGHT = 10.0
 
 @dataclass(frozen=True)
 class Layout:
@@ -94,6 +93,16 @@ class ShiftTerm:
     matched to the exemplar's at the same scale."""
 
     targets: dict[tuple[str, tuple[int, int]], Tensor]  # (layer, shift in its cells) -> the exemplar's matrix
+    weight: float
+
+
+@dataclass(frozen=True)
+class HistogramTerm:
+    """The histogram term (`statistics.histogram_loss`) of a stage: the exemplar's pixel values at that scale,
+    projected and sorted."""
+
+    directions: Tensor  # (D, C), `statistics.histogram_directions`
+    sorted: Tensor  # (D, m): the exemplar's m pixels projected on each direction, sorted
     weight: float
 
 
@@ -151,7 +160,8 @@ class Objective:
 
     def __init__(self, layout: Layout, targets: dict[str, Tensor], encoder: Encoder, compute: Compute,
                  region_weight: float = 0.0, spectrum: SpectrumTerm | None = None,
-                 region_fade: float = 0.0, shift: ShiftTerm | None = None):
+                 region_fade: float = 0.0, shift: ShiftTerm | None = None,
+                 histogram: HistogramTerm | None = None):
         self.layout = layout
         self.region_weight = region_weight
         # Departure (regular textures): Liu et al.'s spectrum term on the new tile, weighted by how regular
@@ -230,6 +240,16 @@ class Objective:
             if mask.any():
                 self.shift_masks[layer, delta] = mask.to(device)
 
+        # Departure: the new pixels' colour histogram is matched to the exemplar's (Risser et al. 2017). Gram
+        # matrices pin neither the mean nor the spread of the values, and regions drifted to flat or saturated
+        # colour (a constructed grid's new cells went white: 5th and 95th percentiles 0 and 255 against the
+        # exemplar's 32 and 219). Measured on the ten shared textures (docs/benchmarks.md, "The histogram
+        # term"): median swd 0.65x, gram 1.00x, lbp 0.92x, band seam 0.92x.
+        self.histogram = None
+        if histogram is not None and histogram.weight > 0 and len(self.index):
+            target = quantiles(histogram.sorted, len(self.index))  # the exemplar's, at the new pixels' count
+            self.histogram = histogram.directions.to(device), target.to(device), histogram.weight
+
     def values(self, canvas: Tensor) -> Tensor:
         """The free variable of a canvas (C, H, W): its synthesized pixels' values, (C, n) in raster order.
 
@@ -285,6 +305,9 @@ class Objective:
             terms = [spectrum_loss(spectrum_view(image[:, by0:by1, bx0:bx1].float()), self.spectrum.target)
                      for by0, by1, bx0, bx1 in self.spectrum.boxes]
             loss = loss + self.spectrum.weight * torch.stack(terms).mean()
+        if self.histogram is not None:
+            directions, target, weight = self.histogram
+            loss = loss + weight * histogram_loss(free.clamp(0, 1), directions, target)
         return loss + self.range_penalty(free)
 
 
@@ -313,12 +336,12 @@ def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator)
 
 def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, schedule: Schedule,
                options: Options, alpha: float, callback: Callback, seed: int, spectrum_at=None,
-               shift_at=None) -> Tensor:
+               shift_at=None, histogram_at=None) -> Tensor:
     """Optimize `layout`'s synthesized pixels coarse to fine; returns the full-resolution canvas.
 
     `targets_at(scale)` gives the exemplar's Gram matrices at that downsampling factor, `spectrum_at(stage,
     scale)`, if given, the stage's `SpectrumTerm` or None, and `shift_at(scale)`, if given, the coarsest
-    stage's `ShiftTerm`. Stages whose canvas
+    stage's `ShiftTerm`, and `histogram_at(scale)`, if given, the stage's `HistogramTerm`. Stages whose canvas
     would be smaller than the encoder's minimum are skipped. With `options.time_limit` the best canvas so far
     is kept when time runs out and upsampled to full resolution. `schedule.seam_correction` then applies the
     gradient-domain seam correction. `seed` seeds the init's noise.
@@ -343,7 +366,8 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
         objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight,
                               None if spectrum_at is None else spectrum_at(stage, scale), schedule.region_fade,
-                              None if shift_at is None or index else shift_at(scale))  # see SHIFT_LAYERS
+                              None if shift_at is None or index else shift_at(scale),  # see SHIFT_LAYERS
+                              None if histogram_at is None else histogram_at(scale))
         values = objective.values(free.to(compute.device))
         if deadline is None or time.perf_counter() < deadline:
             values = _optimize(objective, values, schedule, iterations,

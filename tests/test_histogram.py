@@ -1,0 +1,107 @@
+"""The histogram term: the new pixels' colour distribution matched to the exemplar's."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import TINY, stripes
+from deeptiling import DeeptilingError, ExtendSpec, Options, Session
+from deeptiling.config import PRESETS, Schedule
+from deeptiling.layouts import extend_layout
+from deeptiling.statistics import histogram_directions, histogram_loss, quantiles
+from deeptiling.synthesis import HistogramTerm, Layout, Objective
+
+
+def test_the_directions_are_each_channel_s_axis_and_fixed_random_unit_directions():
+    d = histogram_directions(3)
+    assert d.shape == (8, 3)
+    assert torch.equal(d[:3], torch.eye(3))
+    assert torch.allclose(d.norm(dim=1), torch.ones(8))
+    assert torch.equal(d, histogram_directions(3))  # seeded: every stage and every run alike
+
+
+def test_quantiles_resample_sorted_values_linearly():
+    assert torch.allclose(quantiles(torch.tensor([[0.0, 1.0, 2.0]]), 5), torch.tensor([[0.0, 0.5, 1.0, 1.5, 2.0]]))
+    assert torch.allclose(quantiles(torch.tensor([[1.0, 3.0]]), 3), torch.tensor([[1.0, 2.0, 3.0]]))
+
+
+def test_the_loss_compares_sorted_projections_whatever_the_pixels_order():
+    target = torch.tensor([[1.0, 2.0, 4.0]])
+    axis = torch.tensor([[1.0]])
+    values = torch.tensor([[3.0, 1.0, 2.0]], requires_grad=True)
+    loss = histogram_loss(values, axis, target)
+    assert float(loss.detach()) == pytest.approx(1 / 3)  # sorted (1, 2, 3) against (1, 2, 4)
+    loss.backward()
+    assert torch.allclose(values.grad, torch.tensor([[-2 / 3, 0.0, 0.0]]))  # the largest value is pulled to 4
+    shuffled = torch.tensor([[2.0, 3.0, 1.0]])
+    assert float(histogram_loss(shuffled, axis, target)) == pytest.approx(1 / 3)
+    # Two channels on the direction (1, 1)/sqrt(2): the projections (1, 3, 5)/sqrt(2).
+    two = torch.tensor([[0.0, 1.0, 2.0], [1.0, 2.0, 3.0]])
+    diagonal = torch.tensor([[1.0, 1.0]]) / 2 ** 0.5
+    assert float(histogram_loss(two, diagonal, torch.tensor([[1.0, 3.0, 5.0]]) / 2 ** 0.5)) == pytest.approx(0)
+
+
+def test_the_objective_adds_the_weighted_histogram_loss_of_the_new_pixels(encoder):
+    session = Session(stripes(), dataclasses.replace(TINY, shift_weight=0.0), encoder=encoder)
+    layout = extend_layout(session.exemplar, ExtendSpec("right")).layout
+    layout = Layout(torch.where(layout.known, layout.canvas, torch.rand(layout.canvas.shape)), layout.known,
+                    layout.synth)
+    term = session._histogram(1)
+    assert term.weight == 1.0  # the fast preset's
+    directions = histogram_directions(3)
+    assert torch.equal(term.sorted, (directions @ session.exemplar.flatten(1)).sort(1).values)
+    with_term = Objective(layout, session.targets(1), session._working, session.compute, histogram=term)
+    without = Objective(layout, session.targets(1), session._working, session.compute)
+    values = with_term.values(layout.canvas)  # (3, 48 * 48), all inside [0, 1]
+    # The exemplar has as many pixels as the tile: its own sorted projections are the target.
+    expected = float(((directions @ values).sort(1).values - term.sorted).pow(2).mean())
+    assert float(with_term(values) - without(values)) == pytest.approx(expected, rel=1e-4)
+    twice = dataclasses.replace(term, weight=2.0)
+    doubled = Objective(layout, session.targets(1), session._working, session.compute, histogram=twice)
+    assert float(doubled(values) - without(values)) == pytest.approx(2 * expected, rel=1e-4)
+
+
+def test_a_fill_s_histogram_is_that_of_the_known_pixels(encoder):
+    known = np.ones((48, 48), bool)
+    known[:, 24:] = False
+    session = Session(stripes(), TINY, encoder=encoder, known=known)
+    pixels = session.exemplar[:, :, :24].flatten(1)
+    directions = histogram_directions(3)
+    assert torch.equal(session._histogram(1).sorted, (directions @ pixels).sort(1).values)
+
+
+def test_the_term_pulls_the_new_pixels_towards_the_exemplar_s_colours(encoder):
+    def distance(weight: float) -> float:
+        options = dataclasses.replace(TINY, histogram_weight=weight, shift_weight=0.0, iterations=(30,))
+        session = Session(stripes(), options, encoder=encoder)
+        result = session.extend(ExtendSpec("right"))
+        tile = result.rgb[:, :, 48:].flatten(1)
+        term = session._histogram(1)
+        return float(histogram_loss(tile, term.directions, term.sorted))
+    assert distance(10.0) < 0.5 * distance(0.0)
+
+
+def test_the_weight_is_the_preset_s_and_checked():
+    from deeptiling.cli import build_parser
+
+    assert PRESETS["fast"].histogram_weight == 1.0 and PRESETS["paper"].histogram_weight == 0.0
+    assert Options().schedule().histogram_weight == 1.0
+    assert Options(histogram_weight=0.0).schedule().histogram_weight == 0.0
+    assert Options(preset="paper", histogram_weight=2.0).schedule().histogram_weight == 2.0
+    with pytest.raises(DeeptilingError, match="histogram_weight: got -1, expected a number >= 0"):
+        Options(histogram_weight=-1)
+    with pytest.raises(DeeptilingError, match="histogram_weight: got -0.5, expected a number >= 0"):
+        Schedule(histogram_weight=-0.5)
+    parse = build_parser().parse_args
+    assert parse(["extend", "x.png"]).histogram_weight is None
+    assert parse(["extend", "x.png", "--histogram-weight", "0"]).histogram_weight == 0.0
+
+
+def test_no_term_where_its_weight_is_0(encoder):
+    session = Session(stripes(), dataclasses.replace(TINY, histogram_weight=0.0, shift_weight=0.0), encoder=encoder)
+    layout = extend_layout(session.exemplar, ExtendSpec("right")).layout
+    off = Objective(layout, session.targets(1), session._working, session.compute,
+                    histogram=HistogramTerm(histogram_directions(3), torch.zeros(8, 10), 0.0))
+    assert off.histogram is None
