@@ -188,7 +188,7 @@ class Session:
                 rows = feature_rows(features[layer])
                 for delta in SHIFTS:
                     mask = shift_mask(valid, delta)
-                    if mask.any():  # a shift as long as the exemplar has no pair
+                    if mask.any():  # none where the exemplar is too small for a pair at that shift
                         targets[layer, delta] = shifted_gram(rows, valid.shape, mask.to(rows.device), delta)
             self._shift_targets[scale] = targets
         return ShiftTerm(self._shift_targets[scale], self.shift_weight)
