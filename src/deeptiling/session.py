@@ -22,11 +22,11 @@ from .hardware import available_memory, resolve
 from .initialization import paper_alpha
 from .layouts import Box, Placement, extend_layout, tileable_layout
 from .statistics import (feature_rows, gram, gram_loss, histogram_directions, layer_position_weights, reached,
-                         shift_mask, shifted_gram)
+                         shifted_gram)
 from .metrics import centre_crop
 from .spectrum import SPECTRUM_WEIGHT, modulus, regular_weight, spectrum_view
-from .synthesis import (LAYER_WEIGHTS, REGION_FADE, SHIFT_LAYERS, SHIFTS, HistogramTerm, Layout,
-                        ShiftTerm, SpectrumTerm, covered, downsample, synthesize, synthesized_box)
+from .synthesis import (LAYER_WEIGHTS, REGION_FADE, SHIFT_LAYERS, HistogramTerm, Layout, ShiftTerm,
+                        SpectrumTerm, covered, downsample, shift_masks, synthesize, synthesized_box)
 from .material import Map, Material, as_material
 from .texture import Texture
 from .wang import BORDER, WangSet, complete_set
@@ -107,14 +107,18 @@ class Session:
         self._network = self.encoder.to(self.compute.device, memory_format=memory_format)  # fp32: reported losses
         self._working = self.compute.working(self._network)  # what synthesis runs
 
+    def _exemplar_at(self, scale: int) -> tuple[Tensor, Tensor | None]:
+        """The exemplar (3K, h, w) downsampled by `scale`, and the pixels of it known there (None: all)."""
+        size = (self.texture.height // scale, self.texture.width // scale)
+        return downsample(self.exemplar, size), None if self.known is None else covered(self.known, size)
+
     def targets(self, scale: int, fp32: bool = False) -> dict[str, Tensor]:
         """The exemplar's Gram matrices at downsampling factor `scale`, computed once per scale and precision:
         the working precision, or fp32 for the losses reported."""
         key = (scale, fp32)
         if key not in self._targets:
-            size = (self.texture.height // scale, self.texture.width // scale)
-            image = downsample(self.exemplar, size).to(self.compute.device)[None]
-            known = None if self.known is None else covered(self.known, size)
+            exemplar, known = self._exemplar_at(scale)
+            image = exemplar.to(self.compute.device)[None]
             with torch.no_grad():
                 features = (self._network if fp32 else self._working)(image, tuple(LAYER_WEIGHTS))
             self._targets[key] = {k: gram(v[0], None if known is None else self._learnable(known, k).to(v.device))
@@ -177,19 +181,14 @@ class Session:
         """The shifted Gram term at downsampling factor `scale`: the exemplar's shifted Gram matrices there
         (`synthesis.SHIFTS` at `SHIFT_LAYERS`), computed once per scale."""
         if scale not in self._shift_targets:
-            size = (self.texture.height // scale, self.texture.width // scale)
-            image = downsample(self.exemplar, size).to(self.compute.device)[None]
-            known = torch.ones(size, dtype=torch.bool) if self.known is None else covered(self.known, size)
+            exemplar, known = self._exemplar_at(scale)
             with torch.no_grad():
-                features = self._working(image, SHIFT_LAYERS)
+                features = self._working(exemplar.to(self.compute.device)[None], SHIFT_LAYERS)
+            valid = torch.ones(exemplar.shape[1:], dtype=torch.bool) if known is None else known
             targets = {}
-            for layer in SHIFT_LAYERS:
-                valid = layer_position_weights(known, self.encoder.stride(layer)) > 0
+            for (layer, delta), mask in shift_masks(valid, self.encoder).items():  # none for too long a shift
                 rows = feature_rows(features[layer])
-                for delta in SHIFTS:
-                    mask = shift_mask(valid, delta)
-                    if mask.any():  # none where the exemplar is too small for a pair at that shift
-                        targets[layer, delta] = shifted_gram(rows, valid.shape, mask.to(rows.device), delta)
+                targets[layer, delta] = shifted_gram(rows, mask.shape, mask.to(rows.device), delta)
             self._shift_targets[scale] = targets
         return ShiftTerm(self._shift_targets[scale], self.shift_weight)
 
@@ -197,10 +196,8 @@ class Session:
         """The histogram term at downsampling factor `scale`: the exemplar's (known) pixels there, projected on
         `histogram_directions` and sorted; computed once per scale."""
         if scale not in self._histograms:
-            size = (self.texture.height // scale, self.texture.width // scale)
-            pixels = downsample(self.exemplar, size).flatten(1)
-            if self.known is not None:
-                pixels = pixels[:, covered(self.known, size).flatten()]
+            exemplar, known = self._exemplar_at(scale)
+            pixels = exemplar.flatten(1) if known is None else exemplar.flatten(1)[:, known.flatten()]
             directions = histogram_directions(pixels.shape[0])
             self._histograms[scale] = HistogramTerm(directions, (directions @ pixels).sort(1).values,
                                                     self.schedule.histogram_weight)
@@ -216,7 +213,7 @@ class Session:
             return None
         y0, y1, x0, x1 = box
         h, w = y1 - y0, x1 - x0
-        exemplar = downsample(self.exemplar, (self.texture.height // scale, self.texture.width // scale))
+        exemplar, _ = self._exemplar_at(scale)
         if h > exemplar.shape[1] or w > exemplar.shape[2] or min(h, w) < 8:
             return None
         height, width = stage.size

@@ -106,6 +106,19 @@ class HistogramTerm:
     weight: float
 
 
+def shift_masks(valid: Tensor, encoder: Encoder, wrap: bool = False) -> dict[tuple[str, tuple[int, int]], Tensor]:
+    """For each of `SHIFTS` at each of `SHIFT_LAYERS`, the positions whose pair (`statistics.shift_mask`) lies
+    in cells wholly inside the `valid` pixels (H, W); a shift with no such pair is left out. `wrap`: a torus."""
+    masks = {}
+    for layer in SHIFT_LAYERS:
+        cells = layer_position_weights(valid, encoder.stride(layer)) > 0
+        for delta in SHIFTS:
+            mask = shift_mask(cells, delta, wrap)
+            if mask.any():
+                masks[layer, delta] = mask
+    return masks
+
+
 def synthesized_box(synth: Tensor) -> tuple[int, int, int, int] | None:
     """(y0, y1, x0, x1) of the synthesized pixels where they fill their bounding box, else None."""
     rows, cols = synth.any(1).nonzero()[:, 0], synth.any(0).nonzero()[:, 0]
@@ -233,12 +246,14 @@ class Objective:
         # Departure (regular textures): Berger and Memisevic's shifted Gram matrices of the merged image, over
         # the pairs of valid positions; the pairs that straddle the seam hold the new pixels' pattern in phase
         # with the original's. The paper has Gram matrices only.
-        self.shift, self.shift_masks = shift, {}
-        for layer, delta in {} if shift is None else shift.targets:
-            valid = layer_position_weights(layout.valid, encoder.stride(layer)) > 0
-            mask = shift_mask(valid, delta, layout.wrap)
-            if mask.any():
-                self.shift_masks[layer, delta] = mask.to(device)
+        self.shift, self.shift_masks, self.shift_weights = shift, {}, {}
+        if shift is not None:
+            masks = shift_masks(layout.valid, encoder, layout.wrap)
+            self.shift_masks = {key: mask.to(device) for key, mask in masks.items() if key in shift.targets}
+            # eq. (2)'s form over (layer, shift) pairs, each layer's weight shared by its shifts
+            for layer, delta in self.shift_masks:
+                shifts = sum(key[0] == layer for key in self.shift_masks)
+                self.shift_weights[layer, delta] = LAYER_WEIGHTS[layer] / shifts
 
         # Departure: the new pixels' colour histogram is matched to the exemplar's (Risser et al. 2017). Gram
         # matrices pin neither the mean nor the spread of the values, and regions drifted to flat or saturated
@@ -295,12 +310,10 @@ class Objective:
         if self.region_layers:
             loss = loss + self.region_weight * gram_loss(
                 region, self.targets, {layer: LAYER_WEIGHTS[layer] for layer in self.region_layers})
-        if self.shift_masks:  # eq. (2)'s form over (layer, shift) pairs, each layer's weight shared by its shifts
+        if self.shift_masks:
             shifted = {(layer, delta): shifted_gram(rows[layer], features[layer].shape[2:], mask, delta)
                        for (layer, delta), mask in self.shift_masks.items()}
-            shares = {key: sum(k[0] == key[0] for k in shifted) for key in shifted}
-            loss = loss + self.shift.weight * gram_loss(
-                shifted, self.shift.targets, {key: LAYER_WEIGHTS[key[0]] / n for key, n in shares.items()})
+            loss = loss + self.shift.weight * gram_loss(shifted, self.shift.targets, self.shift_weights)
         if self.spectrum is not None:
             terms = [spectrum_loss(spectrum_view(image[:, by0:by1, bx0:bx1].float()), self.spectrum.target)
                      for by0, by1, bx0, bx1 in self.spectrum.boxes]
