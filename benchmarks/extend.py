@@ -4,6 +4,7 @@
     .venv/bin/python benchmarks/extend.py seams     # fast in all four directions, seam fix off and on
     .venv/bin/python benchmarks/extend.py alpha     # seam against the seam init's alpha, fix off
     .venv/bin/python benchmarks/extend.py rescore   # the seam fix on the saved "off" outputs of `seams`
+    .venv/bin/python benchmarks/extend.py photo     # the band seam of each photo itself beyond its crop
 
 Every run is its own process, so that peak RSS is that run's. In `compare`, `paper` gets the seconds `fast`
 took on the same texture. In `seams`, one optimization serves both columns: the seam fix is the last step of
@@ -35,7 +36,7 @@ def run_one(path: str, size: int, direction: str, fields: dict, fix_both: bool) 
 
     import deeptiling
     from deeptiling.evaluation import evaluate
-    from deeptiling.poisson import SEAM_DECAY, seam_correction
+    from deeptiling.poisson import SEAM_WIDTH, seam_correction
     from deeptiling.texture import compose
 
     pixels = deeptiling.load(path).pixels
@@ -55,7 +56,7 @@ def run_one(path: str, size: int, direction: str, fields: dict, fix_both: bool) 
         known = torch.zeros(result.synthesized.shape, dtype=torch.bool)
         x, y, w, h = result.original
         known[y: y + h, x: x + w] = True
-        fixed = seam_correction(result.rgb, known, torch.from_numpy(result.synthesized), SEAM_DECAY)
+        fixed = seam_correction(result.rgb, known, torch.from_numpy(result.synthesized), SEAM_WIDTH)
         out["fix_seconds"] = time.perf_counter() - start
         variants = [("_off", result.rgb), ("_on", fixed)]
     name = f"{Path(path).stem}_{direction}_{fields.get('preset', 'fast')}"
@@ -153,11 +154,11 @@ def rescore(args) -> None:
 
     import deeptiling
     from deeptiling.evaluation import evaluate
-    from deeptiling.poisson import SEAM_DECAY, seam_correction
+    from deeptiling.poisson import SEAM_WIDTH, seam_correction
 
     columns = ["fix_seconds", "seam_off", "seam_on", "gram_off", "gram_on", "swd_off", "swd_on"]
     rows, runs = [], []
-    print(f"seam fix (decay {SEAM_DECAY:g} px) on the saved seam-off outputs, {args.size}² crops\n")
+    print(f"seam fix (band {SEAM_WIDTH:g} px) on the saved seam-off outputs, {args.size}² crops\n")
     for path in textures(args.textures):
         pixels = deeptiling.load(path).pixels
         side = min(args.size, *pixels.shape[:2])
@@ -170,7 +171,7 @@ def rescore(args) -> None:
             known = torch.zeros(off.height, off.width, dtype=torch.bool)
             known[y: y + side, x: x + side] = True
             start = time.perf_counter()
-            fixed = seam_correction(off.rgb(), known, ~known, SEAM_DECAY)
+            fixed = seam_correction(off.rgb(), known, ~known, SEAM_WIDTH)
             r = {"fix_seconds": time.perf_counter() - start}
             on = off.pixels.copy()
             on[~known.numpy()] = off.encode(fixed)[~known.numpy()]
@@ -201,9 +202,51 @@ def alpha(args) -> None:
     table(["texture", *columns], rows)
 
 
+def photo_seam(path: Path, size: int, direction: str) -> float | None:
+    """The band seam score of the photo itself where it goes on beyond the centre crop, scored as an extend's
+    seam: what a true continuation scores there (None where the photo ends within SEAM_BAND pixels of it)."""
+    import numpy as np
+    import torch
+
+    import deeptiling
+    from deeptiling.metrics import SEAM_BAND, Seam, seam_score
+
+    pixels = deeptiling.load(path).pixels
+    height, width = pixels.shape[:2]
+    side = min(size, height, width)
+    top, left = (height - side) // 2, (width - side) // 2
+    room = {"right": width - left - side, "left": left, "down": height - top - side, "up": top}[direction]
+    if room < SEAM_BAND:
+        return None
+    y0, y1, x0, x1 = top, top + side, left, left + side
+    y0, y1, x0, x1 = {"right": (y0, y1, x0, x1 + room), "left": (y0, y1, x0 - room, x1),
+                      "down": (y0, y1 + room, x0, x1), "up": (y0 - room, y1, x0, x1)}[direction]
+    window = torch.from_numpy(pixels[y0:y1, x0:x1, :3].astype(np.float32) / 255).permute(2, 0, 1)
+    crop = window[:, top - y0: top - y0 + side, left - x0: left - x0 + side]
+    beyond = np.ones(window.shape[1:], bool)  # the photo past the seam stands for the new pixels
+    beyond[top - y0: top - y0 + side, left - x0: left - x0 + side] = False
+    vertical = direction in ("right", "left")
+    at = {"right": side, "left": room, "down": side, "up": room}[direction]
+    return seam_score(window, Seam("vertical" if vertical else "horizontal", at, 0, side), crop, beyond)
+
+
+def photo(args) -> None:
+    """What a true continuation scores: each shared texture's own pixels beyond its centre crop, scored as the
+    seams of `seams` are (the band on the far side of the crop's edge, over the crop's interior mean)."""
+    directions = args.directions.split(",")
+    rows, scores = [], []
+    for path in textures(args.textures):
+        found = [photo_seam(path, args.size, d) for d in directions]
+        scores += [s for s in found if s is not None]
+        rows.append([path.name] + ["-" if s is None else f"{s:.2f}" for s in found])
+    table(["texture", *directions], rows)
+    print(f"\nover {len(scores)} seams: median {statistics.median(scores):.2f}, worst {max(scores):.2f}, "
+          f"{sum(s >= 2 for s in scores)} at 2.0 or above")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("mode", choices=("compare", "seams", "alpha", "rescore", "one"))
+    parser.add_argument("mode", choices=("compare", "seams", "alpha", "rescore", "photo", "one"))
     parser.add_argument("--textures", default=str(REPO.parent / "shared" / "textures"))
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--directions", default="right,left,up,down")
@@ -216,7 +259,7 @@ def main() -> None:
     if args.mode == "one":
         print(json.dumps(run_one(args.texture, args.size, args.direction, json.loads(args.fields), args.fix_both)))
     else:
-        {"compare": compare, "seams": seams, "alpha": alpha, "rescore": rescore}[args.mode](args)
+        {"compare": compare, "seams": seams, "alpha": alpha, "rescore": rescore, "photo": photo}[args.mode](args)
 
 
 if __name__ == "__main__":

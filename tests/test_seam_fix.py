@@ -13,7 +13,7 @@ from deeptiling.layouts import extend_layout
 from deeptiling.metrics import Seam, seam_score
 from deeptiling.poisson import seam_correction
 from deeptiling.initialization import mirror_source
-from deeptiling.statistics import fade_in, gram, gram_loss, layer_position_weights
+from deeptiling.statistics import fade_in, known_distance, gram, gram_loss, layer_position_weights
 from deeptiling.synthesis import (LAYER_WEIGHTS, RANGE_PENALTY, REGION_FADE, Layout, Objective,
                                   upsample_synthesized)
 from test_metrics import smooth_field
@@ -34,27 +34,42 @@ def test_the_fix_removes_a_seam_made_on_purpose():
     seam = Seam("vertical", 64, 0, 128)
     exemplar = rgb[:, :, :64]
     before = seam_score(canvas, seam, exemplar, (~known).numpy())
-    fixed = seam_correction(canvas, known, ~known, decay=16)
+    fixed = seam_correction(canvas, known, ~known, width=48)
     after = seam_score(fixed, seam, exemplar, (~known).numpy())
     assert before > 5 and after < 1.5
     assert torch.equal(fixed[:, :, :64], canvas[:, :, :64])  # the original is untouched
-    # The correction fades: far from the seam the new pixels keep their values.
-    assert (fixed[:, :, 120:] - canvas[:, :, 120:]).abs().mean() < 0.02
+    assert torch.equal(fixed[:, :, 113:], canvas[:, :, 113:])  # and so is every pixel beyond the band
     assert (fixed[:, :, 64:70] - canvas[:, :, 64:70]).abs().mean() > 0.2
 
 
-def test_across_the_seam_the_known_gradient_continues():
-    # Known: a horizontal ramp of slope 0.01 per pixel. New pixels: a flat 0.9, far off the ramp.
+def test_across_the_seam_no_edge_and_the_band_ramps_to_the_untouched_pixels():
+    # Known: a horizontal ramp of slope 0.01 per pixel, ending at 0.51. New pixels: a flat 0.9, far off it.
     x = torch.arange(64.0)
     canvas = (0.2 + 0.01 * x).expand(3, 8, 64).clone()
     canvas[:, :, 32:] = 0.9
     known = torch.zeros(8, 64, dtype=torch.bool)
     known[:, :32] = True
-    fixed = seam_correction(canvas, known, ~known, decay=1e6)  # unscreened: gradients are all that count
-    # The new pixels had no gradient of their own, so the solution continues the ramp's step exactly once and
-    # stays flat: x_32 = k_31 + 0.01, and every later pixel equals it.
-    assert fixed[0, 0, 32].item() == pytest.approx(0.2 + 0.01 * 31 + 0.01, abs=1e-4)
-    assert torch.allclose(fixed[:, :, 33:], fixed[:, :, 32:33].expand(3, 8, 31), atol=1e-4)
+    fixed = seam_correction(canvas, known, ~known, width=7)
+    # The band is the 7 columns 32..38. With no edge asked for at the seam and the flat tile's zero gradients,
+    # the least-squares solution is the straight line from the last known value (column 31) to the first
+    # untouched one (column 39): a step of (0.9 - 0.51) / 8 per column.
+    k = 0.2 + 0.01 * 31
+    expected = k + (0.9 - k) * torch.arange(1, 8.0) / 8
+    assert torch.allclose(fixed[:, :, 32:39], expected.expand(3, 8, 7), atol=1e-5)
+    assert torch.equal(fixed[:, :, 39:], canvas[:, :, 39:])
+    assert torch.equal(fixed[:, :, :32], canvas[:, :, :32])
+
+
+def test_the_band_is_measured_from_the_nearest_known_pixel():
+    # A known disc in the middle: the band is the ring of new pixels within 3 px of it, wherever it is.
+    yy, xx = torch.meshgrid(torch.arange(33.0), torch.arange(33.0), indexing="ij")
+    r = ((yy - 16) ** 2 + (xx - 16) ** 2).sqrt()
+    known = r <= 6
+    canvas = torch.where(known, 0.2, 0.7).expand(3, 33, 33).clone()
+    fixed = seam_correction(canvas, known, ~known, width=3)
+    changed = (fixed != canvas).any(0)
+    ring = ~known & (known_distance(known) <= 3)
+    assert torch.equal(changed, ring)
 
 
 def test_nothing_to_correct():
@@ -75,6 +90,27 @@ def test_the_fix_lowers_the_seam_of_a_real_run(texture, encoder):
     assert runs[False].seams[0].at_seam > 2
     assert runs[True].seams[0].at_seam < 0.6 * runs[False].seams[0].at_seam
     assert runs[True].seam_mean <= runs[False].seam_mean
+
+
+def test_upsampling_leaves_less_of_a_two_pixel_grid():
+    # Bilinear upsampling of a rough image makes the pairs of fine columns between two coarse samples sharper
+    # than those that straddle one: a 2 px grid the fine stage does not even out. On a field with a natural
+    # image's spectrum (amplitude 1 / f), area-downsampled, bilinear gives 1.48x; bicubic keeps half of that.
+    n = 128
+    f = torch.fft.fftfreq(n)
+    amplitude = 1 / (f[:, None] ** 2 + f[None] ** 2).sqrt().clamp_min(1 / n)
+    noise = torch.randn(3, n, n, generator=torch.Generator().manual_seed(0))
+    field = torch.fft.ifft2(torch.fft.fft2(noise) * amplitude).real
+    coarse = torch.nn.functional.avg_pool2d(((field - field.min()) / (field.max() - field.min()))[None], 2)[0]
+
+    def grid(image):  # mean step across the pairs between coarse samples over that of the pairs straddling one
+        steps = image.diff(dim=2).abs().mean((0, 1))
+        return float(steps[1::2].mean() / steps[0::2].mean())
+
+    bilinear = grid(torch.nn.functional.interpolate(coarse[None], size=(n, n), mode="bilinear")[0])
+    ours = grid(upsample_synthesized(coarse, torch.ones(n // 2, n // 2, dtype=torch.bool), (n, n)))
+    assert bilinear > 1.4
+    assert ours - 1 < 0.6 * (bilinear - 1)
 
 
 def test_upsampling_takes_the_first_new_column_from_the_new_pixels_only():

@@ -58,7 +58,9 @@ def test_upsampling_on_a_torus_interpolates_across_the_edge():
     wrapped = upsample_synthesized(coarse, synth, (4, 8), wrap=True)
     assert flat[0, 0, 0] == 0 and wrapped[0, 0, 0] == 0 and wrapped[0, 0, -1] == 0  # 0 meets 0 across the wrap
     coarse = torch.tensor([[[1.0, 0.0, 0.0, 0.0]]]).expand(1, 2, 4)
-    assert upsample_synthesized(coarse, synth, (4, 8), wrap=True)[0, 0, -1] == pytest.approx(0.25)
+    # The last fine pixel sits a quarter of a coarse pixel before the wrap: the bicubic weight of the coarse pixel
+    # across it is Keys' (a = -0.75) at distance 0.75, 1.25 * 0.75^3 - 2.25 * 0.75^2 + 1.
+    assert upsample_synthesized(coarse, synth, (4, 8), wrap=True)[0, 0, -1] == pytest.approx(0.26171875)
     assert upsample_synthesized(coarse, synth, (4, 8))[0, 0, -1] == 0
 
 

@@ -8,65 +8,66 @@ from scipy.sparse import csc_matrix
 from scipy.sparse.linalg import splu
 from torch import Tensor
 
+from .statistics import known_distance
+
 NEIGHBOURS = ((0, 1), (0, -1), (1, 0), (-1, 0))
-# Pixels over which the correction fades into the synthesized texture. On the ten shared textures (right,
-# applied to the same optimized tiles) decay 4, 8 and 16 gave mean seam 1.06, 1.08 and 1.12 and raised the
-# tile's Gram loss by a median 3%, 16% and 67%: the shorter the fade, the less of the texture it touches.
-SEAM_DECAY = 4.0
+# The width of the band of new pixels beside the known ones that the correction changes. Rescored on the
+# forty seam-off extends of docs/benchmarks.md (ten shared textures, four directions), band seam median and
+# worst: 1.10 and 2.28 for 8 px, 1.09 and 2.31 for 16 px (twice the change to the tile's pixels); the
+# screened correction this replaced gave 1.35 and 2.44.
+SEAM_WIDTH = 8
 
 
-def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, decay: float, wrap: bool = False) -> Tensor:
-    """Screened Poisson correction of the `synth` pixels of `canvas` (3, H, W); known pixels stay as they are.
+def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, width: float, wrap: bool = False) -> Tensor:
+    """Poisson correction (Perez et al. 2003, "Poisson image editing") of the `synth` pixels of `canvas`
+    (3, H, W) within `width` pixels of a known one; every other pixel stays as it is.
 
-    The new values x minimize, over 4-neighbour pairs (p, q) with p synthesized and q valid,
-        sum ((x_p - x_q) - g_pq)^2 + lambda * sum_p (x_p - t_p)^2,    lambda = 1 / decay^2,
-    where t is the synthesized image. Between two synthesized pixels the guidance g_pq = t_p - t_q keeps the
-    texture's own gradients. Across the seam (q known) the guidance continues the known side's gradient,
-    g_pq = k_q - k_q' with q' the known pixel beyond q (0 where there is none), instead of the jump that the
-    synthesis left. The screening term confines the correction to about `decay` pixels from the seam.
-    Pixels neither known nor synthesized are left out (a free, Neumann boundary). With `wrap` the canvas is a
-    torus: a pixel's neighbours across an edge are on the opposite edge.
+    The new values x of that band minimize, over 4-neighbour pairs (p, q) with p in the band and q valid,
+        sum ((x_p - x_q) - g_pq)^2,
+    with x_q fixed where q is not in the band. Between two synthesized pixels the guidance g_pq = t_p - t_q
+    keeps the texture's own gradients (t: the synthesized image), so the jump the synthesis left at the seam
+    is spread evenly across the band, and the band's far edge joins the untouched pixels beyond it. Across the
+    seam (q known) g_pq = 0: no edge there. Departure: the screened correction this replaced continued the
+    known side's last gradient instead, which doubled an edge that ends at the seam (swl_input: the seam pair
+    at 2.0 to 2.4 the texture's mean step, where the exemplar's last pair is 2.5), and its screening left a
+    fifth of every jump at the seam (a 7.75 jump left 2.44). Pixels neither known nor synthesized are left out
+    (a free, Neumann boundary). With `wrap` the canvas is a torus: neighbours across an edge are on the
+    opposite edge, and so is the distance to the known pixels.
     """
     known_np, synth_np = known.numpy(), synth.numpy()
-    height, width = synth_np.shape
-    index = np.full((height, width), -1, np.int64)
-    ys, xs = np.nonzero(synth_np)
+    band = synth_np & (known_distance(known, wrap).numpy() <= width)
+    height, width_px = band.shape
+    ys, xs = np.nonzero(band)
     n = len(ys)
     if n == 0:
         return canvas
+    index = np.full((height, width_px), -1, np.int64)
     index[ys, xs] = np.arange(n)
-    t = canvas.double().numpy()[:, ys, xs]  # (3, n)
     image = canvas.double().numpy()
-    lam = 1.0 / decay**2
-    diagonal = np.full(n, lam)
-    rhs = lam * t
+    t = image[:, ys, xs]  # (3, n)
+    # A vanishing screening toward t keeps a piece of the band that touches no fixed pixel (walled in by
+    # pixels that are neither known nor synthesized) at its own values instead of leaving it undetermined.
+    diagonal = np.full(n, 1e-9)
+    rhs = 1e-9 * t
     rows, cols = [], []
     for dy, dx in NEIGHBOURS:
         qy, qx = ys + dy, xs + dx
         if wrap:
-            qy, qx = qy % height, qx % width
-        inside = (qy >= 0) & (qy < height) & (qx >= 0) & (qx < width)
-        qy_c, qx_c = np.clip(qy, 0, height - 1), np.clip(qx, 0, width - 1)
-        q_synth = inside & synth_np[qy_c, qx_c]
+            qy, qx = qy % height, qx % width_px
+        inside = (qy >= 0) & (qy < height) & (qx >= 0) & (qx < width_px)
+        qy_c, qx_c = np.clip(qy, 0, height - 1), np.clip(qx, 0, width_px - 1)
+        q_band = inside & band[qy_c, qx_c]
         q_known = inside & known_np[qy_c, qx_c]
-        diagonal += q_synth | q_known
-        # Both synthesized: keep the texture's gradient.
-        p = np.nonzero(q_synth)[0]
+        q_fixed = inside & synth_np[qy_c, qx_c] & ~q_band  # synthesized, beyond the band
+        diagonal += q_band | q_known | q_fixed
+        p = np.nonzero(q_band)[0]  # both in the band: keep the texture's gradient
         rows.append(p)
         cols.append(index[qy[p], qx[p]])
         rhs[:, p] += t[:, p] - image[:, qy[p], qx[p]]
-        # Across the seam: the known value plus the known side's gradient, continued.
-        p = np.nonzero(q_known)[0]
-        ky, kx = qy[p], qx[p]
-        by, bx = ky + dy, kx + dx  # the known pixel beyond q, away from p
-        if wrap:
-            by, bx = by % height, bx % width
-        beyond = (by >= 0) & (by < height) & (bx >= 0) & (bx < width)
-        beyond[beyond] = known_np[by[beyond], bx[beyond]]
-        k = image[:, ky, kx]
-        guidance = np.zeros_like(k)
-        guidance[:, beyond] = k[:, beyond] - image[:, by[beyond], bx[beyond]]
-        rhs[:, p] += k + guidance
+        p = np.nonzero(q_fixed)[0]  # x_q = t_q, so the pair asks for x_p = t_p
+        rhs[:, p] += t[:, p]
+        p = np.nonzero(q_known)[0]  # across the seam: x_p = k_q
+        rhs[:, p] += image[:, qy[p], qx[p]]
     rows, cols = np.concatenate(rows), np.concatenate(cols)
     matrix = csc_matrix((np.concatenate([diagonal, -np.ones(len(rows))]),
                          (np.concatenate([np.arange(n), rows]), np.concatenate([np.arange(n), cols]))),

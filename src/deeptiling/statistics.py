@@ -126,16 +126,21 @@ def histogram_loss(values: Tensor, directions: Tensor, target: Tensor) -> Tensor
     return ((directions @ values).sort(1).values - target).pow(2).mean()
 
 
-def fade_in(known: Tensor, distance: float, wrap: bool = False) -> Tensor:
-    """min(1, d / `distance`) per pixel of `known` (H, W), with d the Euclidean distance to the nearest known
-    pixel (on a torus with `wrap`); all ones where nothing is known. 0 on known pixels."""
+def known_distance(known: Tensor, wrap: bool = False) -> Tensor:
+    """The Euclidean distance of each pixel of `known` (H, W) to the nearest known pixel, on a torus with `wrap`;
+    0 on known pixels, infinite everywhere when nothing is known."""
     if not known.any():
-        return torch.ones(known.shape)
+        return torch.full(known.shape, float("inf"))
     if wrap:
         h, w = known.shape
-        return fade_in(known.repeat(3, 3), distance)[h: 2 * h, w: 2 * w]
-    d = torch.from_numpy(ndimage.distance_transform_edt((~known).numpy())).float()
-    return (d / distance).clamp(max=1)
+        return known_distance(known.repeat(3, 3))[h: 2 * h, w: 2 * w]
+    return torch.from_numpy(ndimage.distance_transform_edt((~known).numpy())).float()
+
+
+def fade_in(known: Tensor, distance: float, wrap: bool = False) -> Tensor:
+    """min(1, d / `distance`) per pixel of `known` (H, W), d its `known_distance`; all ones where nothing is
+    known, 0 on known pixels."""
+    return (known_distance(known, wrap) / distance).clamp(max=1)
 
 
 def reached(mask: Tensor, halo: int, stride: int) -> Tensor:

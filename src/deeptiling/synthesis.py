@@ -16,7 +16,7 @@ from .encoder import Encoder
 from .events import Callback, StageStarted, Step
 from .hardware import Compute
 from .initialization import mirror_source, noise_init, seam_init
-from .poisson import SEAM_DECAY, seam_correction
+from .poisson import SEAM_WIDTH, seam_correction
 from .spectrum import spectrum_loss, spectrum_view
 from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, fade_in, feature_rows, gram_loss, gram_of_parts,
                          histogram_loss, layer_position_weights, quantiles, reached, shift_mask, shifted_gram)
@@ -136,27 +136,37 @@ def downsample(image: Tensor, size: tuple[int, int]) -> Tensor:
 
 
 def upsample_synthesized(image: Tensor, synth: Tensor, size: tuple[int, int], wrap: bool = False) -> Tensor:
-    """Bilinear upsampling of a coarse stage's synthesized pixels (3, h, w) to `size`, from those pixels only.
+    """Upsampling of a coarse stage's synthesized pixels (3, h, w) to `size`, from those pixels only.
 
-    Plain bilinear upsampling gives the first fine column beside the seam a quarter of the coarse known
-    pixel next to it, a blurred copy of the original: that column starts as an outlier the Gram loss
-    barely sees, and stays the line beside the seam. Normalized interpolation (Knutsson and Westin 1993,
-    "Normalized and differential convolution") weighs the synthesized pixels alone; where none is near,
-    plain interpolation fills in. With `wrap` the image is a torus: the edges interpolate across the wrap.
+    Bicubic (Keys 1981) where all of a fine pixel's 4 x 4 coarse support is synthesized. Bilinear leaves a 2 px
+    grid: a fine pair that straddles a coarse sample differs by a quarter of the two coarse steps beside it, one
+    between two samples by half of one step, so on a rough coarse image every other pair is sharper, and 32 fine
+    iterations did not even it out (median of forty extends of the shared textures: 1.15x, the exemplars 1.01;
+    with bicubic 0.94). Near known pixels, normalized bilinear interpolation (Knutsson and Westin 1993,
+    "Normalized and differential convolution") weighs the synthesized pixels alone: plain interpolation would
+    give the first fine column beside the seam a quarter of the coarse known pixel next to it, a blurred copy
+    of the original that stays the line beside the seam. Where no synthesized pixel is near, plain
+    interpolation fills in. With `wrap` the image is a torus: the edges interpolate across it.
     """
     weight = synth.float()[None, None]
-    if wrap:  # one coarse pixel of the other side around it, upsampled, then cut away
-        sy, sx = size[0] // image.shape[1], size[1] // image.shape[2]
 
-        def up(t: Tensor) -> Tensor:
-            padded = F.pad(t, (1, 1, 1, 1), mode="circular")
-            big = F.interpolate(padded, scale_factor=(sy, sx), mode="bilinear", align_corners=False)[0]
-            return big[:, sy: sy + size[0], sx: sx + size[1]]
-    else:
-        def up(t: Tensor) -> Tensor:
-            return F.interpolate(t, size=size, mode="bilinear", align_corners=False)[0]
-    plain, total, part = up(image[None]), up(weight), up(image[None] * weight)
-    return torch.where(total > 1e-6, part / total.clamp_min(1e-6), plain)
+    def up(t: Tensor, mode: str) -> Tensor:
+        if not wrap:
+            return F.interpolate(t, size=size, mode=mode, align_corners=False)[0]
+        # two coarse pixels of the other side around it, upsampled, then cut away
+        sy, sx = size[0] // image.shape[1], size[1] // image.shape[2]
+        big = F.interpolate(F.pad(t, (2, 2, 2, 2), mode="circular"), scale_factor=(sy, sx), mode=mode,
+                            align_corners=False)[0]
+        return big[:, 2 * sy: 2 * sy + size[0], 2 * sx: 2 * sx + size[1]]
+
+    plain, total, part = (up(t, "bilinear") for t in (image[None], weight, image[None] * weight))
+    normalized = torch.where(total > 1e-6, part / total.clamp_min(1e-6), plain)
+    # A fine pixel's bicubic support lies within 2 coarse pixels of it: coarse pixels with no other kind of
+    # pixel within 2 (its negative lobes make a partial sum of weights no weight to divide by).
+    others = (1 - weight) if not wrap else F.pad(1 - weight, (2, 2, 2, 2), mode="circular")
+    near = F.max_pool2d(others, 5, stride=1, padding=0 if wrap else 2)
+    inside = F.interpolate(near, size=size, mode="nearest")[0] == 0
+    return torch.where(inside, up(image[None], "bicubic").clamp(0, 1), normalized)
 
 
 def covered(mask: Tensor, size: tuple[int, int]) -> Tensor:
@@ -392,7 +402,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
     if schedule.seam_correction:
         # Departure (seam fix): the Gram loss hardly sees one bad column, so the cut the optimization leaves
         # at the seam is removed afterwards in the gradient domain, in the new pixels only.
-        result = seam_correction(result, layout.known, layout.synth, SEAM_DECAY, layout.wrap)
+        result = seam_correction(result, layout.known, layout.synth, SEAM_WIDTH, layout.wrap)
     return result
 
 
