@@ -28,9 +28,9 @@ def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, width: float, 
     keeps the texture's own gradients (t: the synthesized image), so the jump the synthesis left at the seam
     is spread evenly across the band, and the band's far edge joins the untouched pixels beyond it. Across the
     seam (q known) g_pq = 0: no edge there. Departure: the screened correction this replaced continued the
-    known side's last gradient instead, which doubled an edge that ends at the seam (swl_input: the seam pair
-    at 2.0 to 2.4 the texture's mean step, where the exemplar's last pair is 2.5), and its screening left a
-    fifth of every jump at the seam (a 7.75 jump left 2.44). Pixels neither known nor synthesized are left out
+    known side's last gradient instead, which doubled an edge that ends at the seam (swl_input, whose last
+    known pair is 2.5 times the mean step: an 8 px band scored 1.6 to 2.4 with that gradient continued, 1.02
+    to 1.06 without), and its screening left a fifth of every jump at the seam (a 7.75 jump left 2.44). Pixels neither known nor synthesized are left out
     (a free, Neumann boundary). With `wrap` the canvas is a torus: neighbours across an edge are on the
     opposite edge, and so is the distance to the known pixels.
     """
