@@ -4,7 +4,8 @@ import pytest
 import torch
 
 from deeptiling.config import ExtendSpec
-from deeptiling.initialization import mirror_about_known, noise_init, paper_alpha, seam_init, seam_weight
+from deeptiling.initialization import (NOISE_AMPLITUDE, mirror_about_known, noise_init, paper_alpha, random_colour,
+                                       seam_init, seam_weight)
 from deeptiling.layouts import extend_layout
 
 
@@ -38,7 +39,8 @@ def test_seam_init_blends_mirror_into_noise():
     assert torch.allclose(mirror_only[:, :, 16:], original.flip(2), atol=1e-6)
     g = torch.Generator().manual_seed(0)
     noise_only = seam_init(layout.canvas, layout.known, 1e9, g)
-    expected_noise = torch.rand(3, 16, 32, generator=torch.Generator().manual_seed(0))
+    mean = original.mean((1, 2))[:, None, None]
+    expected_noise = mean + NOISE_AMPLITUDE * (torch.rand(3, 16, 32, generator=torch.Generator().manual_seed(0)) - 0.5)
     # Next to the seam (j = 0) the mirror is kept whole; beyond, it is all noise.
     assert torch.equal(noise_only[:, :, 16], original[:, :, 15])
     assert torch.allclose(noise_only[:, :, 17:], expected_noise[:, :, 17:])
@@ -51,6 +53,20 @@ def test_noise_init_keeps_known_pixels():
     out = noise_init(layout.canvas, layout.known, torch.Generator().manual_seed(0))
     assert torch.equal(out[:, :16], original)
     assert not torch.equal(out[:, 16:], torch.zeros(3, 16, 16))
+
+
+def test_random_colour_is_narrow_noise_about_the_known_mean_colour():
+    canvas = torch.stack([torch.full((8, 8), v) for v in (0.1, 0.5, 0.9)])
+    known = torch.zeros(8, 8, dtype=torch.bool)
+    known[:, :4] = True
+    canvas[:, :, 4:] = 7.0  # not known: must not move the mean
+    noise = random_colour(canvas, known, torch.Generator().manual_seed(0))
+    for channel, v in enumerate((0.1, 0.5, 0.9)):
+        assert float(noise[channel].min()) >= v - NOISE_AMPLITUDE / 2
+        assert float(noise[channel].max()) <= v + NOISE_AMPLITUDE / 2
+        assert float(noise[channel].std()) > NOISE_AMPLITUDE / 5  # uniform: width / sqrt(12) = 0.29 width
+    nothing = random_colour(canvas, torch.zeros(8, 8, dtype=torch.bool), torch.Generator().manual_seed(0))
+    assert float((nothing - 0.5).abs().max()) <= NOISE_AMPLITUDE / 2
 
 
 def test_with_nothing_known_the_seam_init_is_noise():

@@ -20,10 +20,24 @@ def seam_weight(j: Tensor | float, alpha: float) -> Tensor:
     return torch.exp(-alpha * torch.as_tensor(j, dtype=torch.float32))
 
 
+# Departure: the paper's noise ("white noise", eq. (3)'s RandomColor) spans [0, 1]. The coarsest stage's 120
+# iterations do not remove pixel noise that strong: its new pixels ended 1.7-3.1x as rough as the exemplar at
+# that scale (mean difference of neighbours; four shared textures), and the finer stages kept it as speckle
+# (embark_5: 1.8x the exemplar at full resolution). Noise of amplitude 0.1 about the known pixels' mean colour
+# (docs/benchmarks.md, "The init's noise"): 2.0-2.1x and 1.4x, at the same cost.
+NOISE_AMPLITUDE = 0.1
+
+
+def random_colour(canvas: Tensor, known: Tensor, generator: torch.Generator) -> Tensor:
+    """(C, H, W) uniform noise of width NOISE_AMPLITUDE about the mean colour of the `known` pixels of `canvas`
+    (0.5 where none is known)."""
+    mean = canvas[:, known].mean(1) if known.any() else torch.full((canvas.shape[0],), 0.5)
+    return mean[:, None, None] + NOISE_AMPLITUDE * (torch.rand(canvas.shape, generator=generator) - 0.5)
+
+
 def noise_init(canvas: Tensor, known: Tensor, generator: torch.Generator) -> Tensor:
-    """The paper's first variant: uniform white noise wherever the pixel is not known."""
-    noise = torch.rand(canvas.shape, generator=generator)
-    return torch.where(known, canvas, noise)
+    """The paper's first variant: white noise (`random_colour`) wherever the pixel is not known."""
+    return torch.where(known, canvas, random_colour(canvas, known, generator))
 
 
 def mirror_about_known(canvas: Tensor, known: Tensor, wrap: bool = False) -> tuple[Tensor, Tensor]:
@@ -58,11 +72,10 @@ def mirror_source(known: Tensor, wrap: bool = False) -> tuple[Tensor, np.ndarray
 
 
 def seam_init(canvas: Tensor, known: Tensor, alpha: float, generator: torch.Generator, wrap: bool = False) -> Tensor:
-    """Eq. (3): w1 * mirror(original) + w2 * random colour in the unknown pixels; known pixels unchanged.
+    """Eq. (3): w1 * mirror(original) + w2 * `random_colour` in the unknown pixels; known pixels unchanged.
     With no known pixel there is nothing to mirror: white noise, the paper's other init."""
     if not known.any():
         return noise_init(canvas, known, generator)
     mirrored, j = mirror_about_known(canvas, known, wrap)
     w1 = seam_weight(j, alpha)
-    noise = torch.rand(canvas.shape, generator=generator)
-    return torch.where(known, canvas, w1 * mirrored + (1 - w1) * noise)
+    return torch.where(known, canvas, w1 * mirrored + (1 - w1) * random_colour(canvas, known, generator))
