@@ -8,7 +8,7 @@ from scipy import ndimage
 from conftest import TINY, stripes
 from deeptiling import DeeptilingError, Session, from_array
 from deeptiling.metrics import (Seam, band_offsets, boundary_band, box_seams, chi_square, copy_between_tiles,
-                                copy_fraction, find_exemplar, lbp_distance, seam_band, seam_baseline,
+                                copy_fraction, detail, find_exemplar, lbp_distance, roughness, seam_band, seam_baseline,
                                 seam_continuity, seam_score, sliced_wasserstein, spectrum_distance,
                                 unit_directions)
 from deeptiling.evaluation import evaluate, swd
@@ -255,3 +255,33 @@ def test_evaluate_reports_regularity_and_continuity_of_an_extend(encoder):
     right = good.seams[0]
     assert right.continuity > 0.99 and right.continuity_exemplar > 0.99
     assert abs(bad.seams[0].continuity) < 0.35
+
+
+def test_roughness_and_detail_by_hand():
+    columns = torch.zeros(3, 8, 8)
+    columns[:, :, 1::2] = 1  # every pair of neighbouring columns differs by 1, no pair of rows
+    checker = columns.clone()
+    checker[:, 1::2] = 1 - checker[:, 1::2]  # every pair of 4-neighbours differs by 1
+    everything = torch.ones(8, 8, dtype=torch.bool)
+    assert roughness(columns, everything) == pytest.approx(0.5)  # 56 pairs of 1, 56 of 0
+    assert roughness(checker, everything) == 1.0
+    assert detail(checker, everything, columns) == pytest.approx(2.0)
+    assert detail(columns, everything, checker) == pytest.approx(0.5)
+    # only pairs wholly inside the mask count: a flat left half scores 0 however rough the rest is
+    flat_left = torch.cat([torch.full((3, 8, 4), 0.3), checker[:, :, 4:]], 2)
+    left = torch.zeros(8, 8, dtype=torch.bool)
+    left[:, :4] = True
+    assert roughness(flat_left, left) == 0.0
+    assert np.isnan(roughness(checker, torch.zeros(8, 8, dtype=torch.bool)))
+
+
+def test_detail_is_one_for_the_exemplar_above_for_speckle_below_for_blur(encoder):
+    field = smooth_field(48, 96, seed=4)
+    s = Session(field[:, :48], TINY, encoder=encoder)
+    speckled = field.astype(float) + np.random.default_rng(0).normal(0, 12, field.shape)
+    blurred = ndimage.uniform_filter(field.astype(float), (5, 5, 1))
+    scores = [evaluate(s, from_array(np.concatenate([field[:, :48], np.clip(r[:, 48:], 0, 255).astype(np.uint8)],
+                                                   1)), region=(0, 0, 48, 48)).detail
+              for r in (field, speckled, blurred)]
+    assert 0.9 < scores[0] < 1.1  # the field's own other half
+    assert scores[1] > 1.3 and scores[2] < 0.8

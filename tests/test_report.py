@@ -53,9 +53,9 @@ def test_heat_colours():
 def test_json_is_stable_and_documented(scored):
     _, _, e = scored
     data = json.loads(e.to_json())
-    assert data["version"] == JSON_VERSION == 4
+    assert data["version"] == JSON_VERSION == 5
     assert set(data) == {"version", "size", "exemplar_box", "metrics", "seams"}
-    assert set(data["metrics"]) == {"gram", "swd", "lbp", "copy", "copy_tiles", "regularity", "seam",
+    assert set(data["metrics"]) == {"gram", "swd", "lbp", "copy", "copy_tiles", "regularity", "detail", "seam",
                                     "seam_median", "seam_worst", "seconds", "peak_memory_mb"}
     assert data["metrics"]["copy_tiles"] is None  # not a grown result
     assert data["metrics"]["seconds"] is None  # not made by extend

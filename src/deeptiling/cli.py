@@ -252,7 +252,7 @@ def format_consistency(evaluation) -> str:
 
 def format_table(evaluation) -> str:
     rows = [("gram", f"{evaluation.gram:.3e}"), ("swd", f"{evaluation.swd:.3e}"), ("lbp", f"{evaluation.lbp:.4f}"),
-            ("copy", f"{evaluation.copy:.3f}")]
+            ("copy", f"{evaluation.copy:.3f}"), ("detail", f"{evaluation.detail:.3f}")]
     if evaluation.copy_tiles is not None:
         rows += [("copy between tiles", f"{evaluation.copy_tiles:.3f}")]
     rows += [("seam", f"{evaluation.seam_mean:.3f}"),

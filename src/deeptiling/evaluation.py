@@ -13,14 +13,14 @@ from torch import Tensor
 from .errors import DeeptilingError, invalid
 from .layouts import Box
 from .metrics import (SWD_LAYERS, Seam, band_offsets, boundary_band, box_seams, centre_crop, copy_between_tiles,
-                      copy_fraction, find_exemplar, fit_height_strength, map_correlation, normal_angle,
+                      copy_fraction, detail, find_exemplar, fit_height_strength, map_correlation, normal_angle,
                       lbp_distance, seam_band, seam_baseline, seam_continuity, sliced_wasserstein,
                       spectrum_distance, unit_directions)
 from .session import Session
 from .statistics import layer_position_weights
 from .texture import Texture
 
-JSON_VERSION = 4
+JSON_VERSION = 5
 
 
 @dataclass(frozen=True)
@@ -57,6 +57,9 @@ class Evaluation:
     # `spectrum_distance` of the synthesized rectangle against the exemplar (0: the same period and orientation);
     # None where the synthesized pixels hold no rectangle (a grow, a fill)
     regularity: float | None = None
+    # `detail`: the synthesized pixels' mean neighbour difference over the exemplar's (1: as fine-grained,
+    # above: speckle, below: blur)
+    detail: float = float("nan")
     seconds: float | None = None
     peak_memory_mb: float | None = None
     profiles: dict = field(default_factory=dict, compare=False, repr=False)  # seam name -> Tensor, for pictures
@@ -84,7 +87,7 @@ class Evaluation:
             "size": list(self.size),
             "exemplar_box": None if self.exemplar_box is None else list(self.exemplar_box),
             "metrics": {"gram": self.gram, "swd": self.swd, "lbp": self.lbp, "copy": self.copy,
-                        "copy_tiles": self.copy_tiles, "regularity": self.regularity,
+                        "copy_tiles": self.copy_tiles, "regularity": self.regularity, "detail": self.detail,
                         "seam": self.seam_mean, "seam_median": self.seam_median, "seam_worst": self.seam_worst,
                         "seconds": self.seconds, "peak_memory_mb": self.peak_memory_mb},
             "seams": [{**asdict(s), "at_seam": s.at_seam} for s in self.seams],
@@ -146,7 +149,7 @@ def evaluate(session: Session, result: Texture, region: Box | None = None, synth
     grey, ex_grey = rgb.mean(0), ex_rgb[:3].mean(0)
     seam_list = seams if seams is not None else box_seams(box, valid)
     scores, profiles = [], {}
-    normals = session.material.maps[0].kind == "normal"  # scored by the angle between neighbours
+    normals = _normals(session)
     for seam in seam_list:
         offsets = band_offsets(seam, synthesized)
         band = seam_band(rgb, seam, seam_baseline(ex_rgb, seam.orientation, normals), offsets, normals)
@@ -185,7 +188,7 @@ def regularity(grey: Tensor, synthesized: np.ndarray, exemplar: Tensor) -> float
 def _evaluate_fill(session: Session, result: Texture, synthesized: np.ndarray) -> Evaluation:
     rgb, ex_rgb = result.rgb(), session.exemplar
     valid = np.ones(synthesized.shape, bool)
-    band = boundary_band(rgb, synthesized, valid, ex_rgb, session.material.maps[0].kind == "normal")
+    band = boundary_band(rgb, synthesized, valid, ex_rgb, _normals(session))
     offsets = tuple(k for k, rows in enumerate(band) if len(rows))
     means = [float(band[k][:, 2].mean()) for k in offsets]
     worst = offsets[int(np.argmax(means))]
@@ -201,7 +204,13 @@ def _scored(session: Session, result: Texture, rgb: Tensor, synthesized: np.ndar
     return Evaluation(
         size=(result.width, result.height), exemplar_box=box, gram=session.loss(rgb, mask),
         swd=swd(session, rgb, mask), lbp=lbp_distance(_grey(rgb), synthesized, _grey(ex_rgb)),
-        copy=copy_fraction(rgb, synthesized, ex_rgb), seams=seams, profiles=profiles, synthesized=synthesized)
+        copy=copy_fraction(rgb, synthesized, ex_rgb), detail=detail(rgb, mask, ex_rgb, _normals(session)),
+        seams=seams, profiles=profiles, synthesized=synthesized)
+
+
+def _normals(session: Session) -> bool:
+    """Whether the session's texture is a normal map, whose neighbours are compared by the angle between them."""
+    return session.material.maps[0].kind == "normal"
 
 
 def _grey(rgb: Tensor) -> np.ndarray:

@@ -114,6 +114,21 @@ def seam_score(rgb: Tensor, seam: Seam, exemplar: Tensor, synthesized: np.ndarra
     return float(band.mean(1).max())
 
 
+def roughness(rgb: Tensor, mask: Tensor, normals: bool = False) -> float:
+    """Mean difference of the pairs of 4-neighbours that both lie in `mask` (H, W) (see `_pair_differences`);
+    nan where no such pair is."""
+    across, down = _pair_differences(rgb, "vertical", normals), _pair_differences(rgb, "horizontal", normals)
+    pairs = torch.cat([across[mask[:, 1:] & mask[:, :-1]], down[mask[1:] & mask[:-1]]])
+    return float(pairs.mean()) if len(pairs) else float("nan")
+
+
+def detail(rgb: Tensor, mask: Tensor, exemplar: Tensor, normals: bool = False) -> float:
+    """How fine-grained the `mask` pixels of `rgb` are against the exemplar: the ratio of their `roughness`.
+    1 is as fine-grained; above is speckle (pixel noise the Gram matrices let through), below is blur."""
+    full = torch.ones(exemplar.shape[1:], dtype=torch.bool)
+    return roughness(rgb, mask, normals) / roughness(exemplar, full, normals)
+
+
 def sliced_wasserstein(a: Tensor, b: Tensor, directions: Tensor) -> float:
     """Squared sliced 2-Wasserstein distance between point sets a (N, C) and b (M, C).
 
