@@ -22,9 +22,9 @@ def seam_weight(j: Tensor | float, alpha: float) -> Tensor:
 
 # Departure: the paper's noise ("white noise", eq. (3)'s RandomColor) spans [0, 1]. The coarsest stage's 120
 # iterations do not remove pixel noise that strong: its new pixels ended 1.7-3.1x as rough as the exemplar at
-# that scale (mean difference of neighbours; four shared textures), and the finer stages kept it as speckle
-# (embark_5: 1.8x the exemplar at full resolution). Noise of amplitude 0.1 about the known pixels' mean colour
-# (docs/benchmarks.md, "The init's noise"): 2.0-2.1x and 1.4x, at the same cost.
+# that scale (mean difference of neighbours, four shared textures; 1.4-2.0x where it ran to convergence), and
+# the finer stages kept it as speckle (embark_5: `detail` 1.8). Noise of width 0.1 about the known pixels' mean
+# colour: 1.4-2.1x, and embark_5 1.4-1.6, at the same cost (docs/benchmarks.md, "The init's noise").
 NOISE_AMPLITUDE = 0.1
 
 
