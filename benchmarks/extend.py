@@ -26,7 +26,7 @@ from pathlib import Path
 from common import table, textures
 
 REPO = Path(__file__).resolve().parents[1]
-METRICS = ("seconds", "peak_rss_mb", "loss", "tile_loss", "gram", "swd", "lbp", "copy", "seam")
+METRICS = ("seconds", "peak_rss_mb", "loss", "tile_loss", "gram", "swd", "lbp", "copy", "detail", "seam")
 
 
 def run_one(path: str, size: int, direction: str, fields: dict, fix_both: bool) -> dict:
@@ -66,7 +66,7 @@ def run_one(path: str, size: int, direction: str, fields: dict, fix_both: bool) 
         x, y, w, h = result.tile
         out.update({f"loss{suffix}": session.loss(rgb), f"tile_loss{suffix}": session.loss(rgb[:, y:y + h, x:x + w]),
                     f"gram{suffix}": e.gram, f"swd{suffix}": e.swd, f"lbp{suffix}": e.lbp, f"copy{suffix}": e.copy,
-                    f"seam{suffix}": e.seam_mean})
+                    f"detail{suffix}": e.detail, f"seam{suffix}": e.seam_mean})
         (REPO / "benchmarks" / "out").mkdir(exist_ok=True)
         deeptiling.save(made, REPO / "benchmarks" / "out" / f"{name}{suffix}.png")
     return out
@@ -86,7 +86,7 @@ def fmt(column: str, value: float) -> str:
         return f"{value:.1f}"
     if column == "peak_rss_mb":
         return f"{value:.0f}"
-    if column.startswith(("copy", "seam", "lbp")):
+    if column.startswith(("copy", "seam", "lbp", "detail")):
         return f"{value:.3f}" if not column.startswith("seam") else f"{value:.2f}"
     return f"{value:.2e}"
 
@@ -134,7 +134,8 @@ def summarize(rows: list[list[str]], runs: list[tuple[str, str, dict]], columns:
 
 
 def seams(args) -> None:
-    columns = ["seconds", "fix_seconds", "seam_off", "seam_on", "gram_off", "gram_on", "swd_off", "swd_on"]
+    columns = ["seconds", "fix_seconds", "seam_off", "seam_on", "gram_off", "gram_on", "swd_off", "swd_on",
+               "lbp_on", "copy_on", "detail_on"]
     rows, all_runs = [], []
     print(f"fast, seam fix off and on, {args.size}² crops\n")
     for path in textures(args.textures):
