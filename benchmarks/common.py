@@ -15,6 +15,12 @@ def textures(folder: str | Path) -> list[Path]:
                   if p.suffix.lower() in (".png", ".jpg", ".jpeg") and not any(s in p.name for s in SKIP))
 
 
+def centre_box(height: int, width: int, size: int) -> tuple[int, int, int]:
+    """(top, left, side) of the centre `size` x `size` square of a `height` x `width` image (smaller if it is)."""
+    side = min(size, height, width)
+    return (height - side) // 2, (width - side) // 2, side
+
+
 def centre_crop(path: Path, size: int):
     """The centre `size` x `size` of a texture's pixels (smaller if it is), alpha dropped."""
     import numpy as np
@@ -22,8 +28,7 @@ def centre_crop(path: Path, size: int):
     import deeptiling
 
     pixels = deeptiling.load(path).pixels
-    side = min(size, *pixels.shape[:2])
-    top, left = (pixels.shape[0] - side) // 2, (pixels.shape[1] - side) // 2
+    top, left, side = centre_box(*pixels.shape[:2], size)
     return np.ascontiguousarray(pixels[top: top + side, left: left + side, :3 if pixels.shape[2] >= 3 else 1])
 
 

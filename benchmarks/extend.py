@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from common import table, textures
+from common import centre_box, centre_crop, table, textures
 
 REPO = Path(__file__).resolve().parents[1]
 METRICS = ("seconds", "peak_rss_mb", "loss", "tile_loss", "gram", "swd", "lbp", "copy", "detail", "seam")
@@ -31,7 +31,6 @@ METRICS = ("seconds", "peak_rss_mb", "loss", "tile_loss", "gram", "swd", "lbp", 
 
 def run_one(path: str, size: int, direction: str, fields: dict, fix_both: bool) -> dict:
     """In the child: one extension and its evaluation; with `fix_both`, scored before and after the fix."""
-    import numpy as np
     import torch
 
     import deeptiling
@@ -39,10 +38,8 @@ def run_one(path: str, size: int, direction: str, fields: dict, fix_both: bool) 
     from deeptiling.poisson import SEAM_WIDTH, seam_correction
     from deeptiling.texture import compose
 
-    pixels = deeptiling.load(path).pixels
-    side = min(size, *pixels.shape[:2])
-    top, left = (pixels.shape[0] - side) // 2, (pixels.shape[1] - side) // 2
-    crop = pixels[top: top + side, left: left + side, : 3 if pixels.shape[2] >= 3 else 1]
+    crop = centre_crop(path, size)
+    side = crop.shape[0]
     fields = {k: tuple(v) if isinstance(v, list) else v for k, v in fields.items()}
     if fix_both:
         fields["seam_correction"] = False
@@ -161,10 +158,9 @@ def rescore(args) -> None:
     rows, runs = [], []
     print(f"seam fix (band {SEAM_WIDTH:g} px) on the saved seam-off outputs, {args.size}² crops\n")
     for path in textures(args.textures):
-        pixels = deeptiling.load(path).pixels
-        side = min(args.size, *pixels.shape[:2])
-        top, left = (pixels.shape[0] - side) // 2, (pixels.shape[1] - side) // 2
-        session = deeptiling.Session(pixels[top: top + side, left: left + side, :3])
+        crop = centre_crop(path, args.size)
+        side = crop.shape[0]
+        session = deeptiling.Session(crop)
         for direction in args.directions.split(","):
             off = deeptiling.load(REPO / "benchmarks" / "out" / f"{path.stem}_{direction}_fast_off.png")
             box = {"right": (0, 0), "down": (0, 0), "left": (off.width - side, 0), "up": (0, off.height - side)}
@@ -214,8 +210,7 @@ def photo_seam(path: Path, size: int, direction: str) -> float | None:
 
     pixels = deeptiling.load(path).pixels
     height, width = pixels.shape[:2]
-    side = min(size, height, width)
-    top, left = (height - side) // 2, (width - side) // 2
+    top, left, side = centre_box(height, width, size)
     room = {"right": width - left - side, "left": left, "down": height - top - side, "up": top}[direction]
     if room < SEAM_BAND:
         return None

@@ -32,7 +32,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import reference_seconds, table, textures
+from common import centre_crop, reference_seconds, table, textures
 
 REPO = Path(__file__).resolve().parents[1]
 METRICS = ("seconds", "cost", "rss_mb", "gram", "swd", "lbp", "seam", "at_seam")
@@ -116,8 +116,6 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "speed")
     args = parser.parse_args()
 
-    import numpy as np
-
     import deeptiling
 
     # name -> (src folder, extra flags); the first new preset also grows.
@@ -141,11 +139,8 @@ def main() -> None:
     try:
         for index, path in enumerate(paths):
             units.append(reference_seconds())
-            pixels = deeptiling.load(path).pixels
-            side = min(args.size, *pixels.shape[:2])
-            top, left = (pixels.shape[0] - side) // 2, (pixels.shape[1] - side) // 2
-            crop_pixels = np.ascontiguousarray(pixels[top: top + side, left: left + side,
-                                                      : 3 if pixels.shape[2] >= 3 else 1])
+            crop_pixels = centre_crop(path, args.size)
+            side = crop_pixels.shape[0]
             crop = work / f"{path.stem}.png"
             deeptiling.save(crop_pixels, crop)
             session = deeptiling.Session(crop_pixels, deeptiling.Options(precision="fp32"))

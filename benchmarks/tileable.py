@@ -5,11 +5,11 @@
 For each shared texture (a centre crop of SIZE, alpha dropped): `Session.tileable` with the default --keep, laid
 out 2 x 2 and scored with `evaluate` on the two wrap seams (the band's worst pair, as everywhere), and
 `Session.extend` to the right, scored as usual. The table gives both seams, the tileable band's gram, swd and
-lbp over the extend tile's (goal: seams <= 1.2, ratios <= 1.5), the band's `detail`, and costs in reference evaluations. Beside
-the seams, what the exemplar's own interior scores on the same band measure: the median over every vertical
-(horizontal) cut of it of the score a seam there gets. The band's worst of seven pairs, each a mean along one
-line, is above 1 even inside a photo, the more so the more its columns differ (a row of discs). The 2 x 2
-pictures are written to --out for looking at.
+lbp over the extend tile's (goal: seams <= 1.2, ratios <= 1.5), the band's `detail`, and costs in reference
+evaluations. Beside the seams, what the exemplar's own interior scores on the same band measure: the median
+over every vertical (horizontal) cut of it of the score a seam there gets. The band's worst of seven pairs, each
+a mean along one line, is above 1 even inside a photo, the more so the more its columns differ (a row of
+discs). The 2 x 2 pictures are written to --out for looking at.
 """
 
 from __future__ import annotations

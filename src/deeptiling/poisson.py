@@ -30,9 +30,9 @@ def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, width: float, 
     seam (q known) g_pq = 0: no edge there. Departure: the screened correction this replaced continued the
     known side's last gradient instead, which doubled an edge that ends at the seam (swl_input, whose last
     known pair is 2.5 times the mean step: an 8 px band scored 1.6 to 2.4 with that gradient continued, 1.02
-    to 1.06 without), and its screening left a fifth of every jump at the seam (a 7.75 jump left 2.44). Pixels neither known nor synthesized are left out
-    (a free, Neumann boundary). With `wrap` the canvas is a torus: neighbours across an edge are on the
-    opposite edge, and so is the distance to the known pixels.
+    to 1.06 without), and its screening left a fifth of every jump at the seam (a 7.75 jump left 2.44).
+    Pixels neither known nor synthesized are left out (a free, Neumann boundary). With `wrap` the canvas is a
+    torus: neighbours across an edge are on the opposite edge, and so is the distance to the known pixels.
     """
     known_np, synth_np = known.numpy(), synth.numpy()
     band = synth_np & (known_distance(known, wrap).numpy() <= width)
