@@ -30,21 +30,28 @@ def gram(features: Tensor, weights: Tensor | None = None) -> Tensor:
 
 
 def feature_rows(features: Tensor) -> Tensor:
-    """(1, C, H, W) features as (H*W, C) fp32 rows, one per position. For channels_last features every step
-    is a view and only the fp32 conversion copies, and so is the backward: the gradient reaches the network
-    channels_last. (Selecting the image with `[0]` instead made autograd scatter it into a new contiguous
-    tensor, and the convolutions' backward convert it again: a third of a full-resolution evaluation.)"""
-    return features.permute(0, 2, 3, 1).reshape(-1, features.shape[1]).float()
+    """(1, C, H, W) features as (H*W, C) rows, one per position, in the features' dtype; the Gram matrices
+    convert the rows they gather to fp32 (`at_least_fp32`), so no fp32 copy of every row is made (15 MB less
+    peak memory in an extend). For channels_last features every step is a view, and so is the backward: the
+    gradient reaches the network channels_last. (Selecting the image with `[0]` instead made autograd scatter
+    it into a new contiguous tensor, and the convolutions' backward convert it again: a third of a
+    full-resolution evaluation.)"""
+    return features.permute(0, 2, 3, 1).reshape(-1, features.shape[1])
+
+
+def at_least_fp32(values: Tensor) -> Tensor:
+    """`values` in fp32, or as they are where their dtype is wider (fp64)."""
+    return values.to(torch.promote_types(values.dtype, torch.float32))
 
 
 class _PartSums(torch.autograd.Function):
     """The sums of outer products behind `gram_of_parts`, with their backward written out: the rows are
-    gathered once, and the gradient scattered back once. Autograd's backward of the same sums over three
+    gathered once (and made fp32), and the gradient scattered back once. Autograd's backward of the same sums over three
     gathers scattered each gather's gradient into a zeroed copy of all rows and added the copies."""
 
     @staticmethod
     def forward(ctx, rows: Tensor, index: Tensor, ends: tuple[int, int], weights: Tensor) -> Tensor:
-        x = rows[index]
+        x = at_least_fp32(rows[index])
         full, fading, rest = x[: ends[0]], x[ends[0]: ends[1]], x[ends[1]:]
         ctx.save_for_backward(x, index, weights)
         ctx.ends, ctx.count = ends, rows.shape[0]
@@ -97,6 +104,7 @@ def shifted_gram(rows: Tensor, size: tuple[int, int], mask: Tensor, shift: tuple
     (h, w) keeps (see `shift_mask`) of f_p f_(p+shift)^T, divided by their number. `rows` (h*w, C) as
     `feature_rows` gives them, of a grid of `size` (h, w). The shift 0 is the Gram matrix (eq. 1); a shift
     keeps where features occur relative to each other, which holds a regular texture's period and phase."""
+    rows = at_least_fp32(rows)
     grid = rows.view(*size, rows.shape[1])
     moved = grid.roll((-shift[0], -shift[1]), (0, 1)).view_as(rows)  # moved[p] = rows[p + shift]
     weight = mask.flatten().to(rows.dtype)[:, None]

@@ -11,6 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from . import lbfgs
 from .config import Options, Schedule
 from .encoder import Encoder
 from .events import Callback, StageStarted, Step
@@ -18,7 +19,7 @@ from .hardware import Compute
 from .initialization import mirror_source, noise_init, seam_init
 from .poisson import SEAM_WIDTH, seam_correction
 from .spectrum import spectrum_loss, spectrum_view
-from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, fade_in, feature_rows, gram_loss, gram_of_parts,
+from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, at_least_fp32, fade_in, feature_rows, gram_loss, gram_of_parts,
                          histogram_loss, layer_position_weights, quantiles, reached, shift_mask, shifted_gram)
 
 LAYER_WEIGHTS = dict(zip(PAPER_LAYERS, PAPER_WEIGHTS))
@@ -238,7 +239,7 @@ class Objective:
             fixed = (valid & ~changing).flatten()
             self.constant_count[layer] = int(fixed.sum())
             if static is not None and self.constant_count[layer]:
-                rows = feature_rows(static[layer])[fixed.to(device)]
+                rows = at_least_fp32(feature_rows(static[layer])[fixed.to(device)])
                 self.constant[layer] = rows.T @ rows
             cells = (slice(y0 // stride, y1 // stride), slice(x0 // stride, x1 // stride))
             weights = F.avg_pool2d(fade[None, None], stride)[0, 0][cells].flatten()
@@ -313,6 +314,8 @@ class Objective:
         grams, region, rows = {}, {}, {}
         for layer in LAYER_WEIGHTS:
             rows[layer] = feature_rows(features[layer])
+            if self.shift_masks:  # one fp32 copy for both terms, so that their gradients add up in fp32
+                rows[layer] = at_least_fp32(rows[layer])
             grams[layer], region[layer] = gram_of_parts(
                 rows[layer], self.positions[layer], self.ends[layer], self.fading_weights[layer],
                 self.constant.get(layer), self.constant_count[layer])
@@ -409,32 +412,29 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
 def _optimize(objective: Objective, free: Tensor, schedule: Schedule, iterations: int, report,
               deadline: float | None) -> Tensor:
     """Run the schedule's optimizer on `free`; returns the values with the lowest loss seen."""
-    param = free.clone().requires_grad_(True)
     best = {"loss": float("inf"), "value": free.clone()}
 
-    def evaluate(iteration: int) -> Tensor:
+    def evaluate(values: Tensor, iteration: int) -> tuple[float, Tensor]:
         if deadline is not None and time.perf_counter() > deadline:
             raise _Deadline
-        param.grad = None
-        loss = objective(param)
-        loss.backward()
+        values = values.detach().requires_grad_(True)
+        loss = objective(values)
+        (gradient,) = torch.autograd.grad(loss, values)
         value = float(loss.detach())
         if value < best["loss"]:
-            best["loss"], best["value"] = value, param.detach().clone()
+            best["loss"], best["value"] = value, values.detach().clone()
         report(iteration, value)
-        return loss
+        return value, gradient
 
     try:
         if schedule.optimizer == "lbfgs":
-            lbfgs = torch.optim.LBFGS([param], lr=schedule.learning_rate, max_iter=iterations,
-                                      history_size=LBFGS_HISTORY, line_search_fn="strong_wolfe",
-                                      tolerance_grad=0.0, tolerance_change=0.0)
-            # L-BFGS runs all its iterations in one step; its own counter says how far it is.
-            lbfgs.step(lambda: evaluate(lbfgs.state[param].get("n_iter", 0)))
+            lbfgs.minimize(evaluate, free, iterations, LBFGS_HISTORY, schedule.learning_rate)
         else:
+            param = free.clone()
             adam = torch.optim.Adam([param], lr=schedule.learning_rate)
             for i in range(iterations):
-                adam.step(lambda: evaluate(i + 1))
+                _, param.grad = evaluate(param, i + 1)
+                adam.step()
     except _Deadline:
         pass
     return best["value"]
