@@ -27,6 +27,18 @@ def test_encoder_returns_layers_by_name_at_their_resolution():
         enc(torch.rand(1, 3, 32, 32), ("pool9",))
 
 
+def test_walk_yields_each_layer_as_it_is_computed():
+    enc = Encoder(random_weights())
+    image = torch.rand(1, 3, 64, 48)
+    walk = enc.walk(image, ("pool2", "relu1_1"))  # asked out of order: yielded in forward order
+    name, first = next(walk)  # computed before the network goes on
+    assert name == "relu1_1" and tuple(first.shape[1:]) == (4, 64, 48)
+    rest = list(walk)
+    assert [n for n, _ in rest] == ["pool2"]
+    out = enc(image, ("relu1_1", "pool2"))
+    assert torch.equal(first, out["relu1_1"]) and torch.equal(rest[0][1], out["pool2"])
+
+
 def test_torchvision_state_dict_is_recognized():
     w = random_weights()
     state = {}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import torch
@@ -99,6 +100,13 @@ class Encoder(nn.Module):
         features are concatenated along the channels, map by map: (N, K * C, h, w). With `wrap` the image is
         a torus: the convolutions pad circularly, so a position at the right edge sees the left edge.
         """
+        return dict(self.walk(image, layers, wrap))
+
+    def walk(self, image: Tensor, layers: tuple[str, ...], wrap: bool = False) -> Iterator[tuple[str, Tensor]]:
+        """`forward`'s (layer, features) pairs one at a time, in forward order, each as soon as it is computed:
+        a caller that reduces each to a Gram matrix and lets it go never holds two layers' features. (An fp32
+        loss of a 256x512 merged image held relu1_1's 34 MB through the rest of the network: the peak memory
+        of an extend.)"""
         unknown = set(layers) - set(self.names)
         if unknown:
             raise ValueError(f"unknown layers {sorted(unknown)}; known: {', '.join(self.names)}")
@@ -107,17 +115,17 @@ class Encoder(nn.Module):
             raise ValueError(f"expected 3 channels per map, got {channels}")
         last = max(self.names.index(name) for name in layers)
         x = self.input(image.reshape(n * channels // 3, 3, height, width).to(self.input.weight.dtype))
-        out: dict[str, Tensor] = {}
         for name in self.names[: last + 1]:
             if name.startswith("conv"):
-                x = self.convs[name](F.pad(x, (1, 1, 1, 1), mode="circular" if wrap else self.pad_mode))
+                # two steps, so that without autograd the unpadded input is gone before the output is made
+                x = F.pad(x, (1, 1, 1, 1), mode="circular" if wrap else self.pad_mode)
+                x = self.convs[name](x)
             elif name.startswith("relu"):
                 x = F.relu(x)
             else:
                 x = F.avg_pool2d(x, 2)
             if name in layers:
-                out[name] = x if channels == 3 else x.reshape(n, -1, *x.shape[2:])
-        return out
+                yield name, x if channels == 3 else x.reshape(n, -1, *x.shape[2:])
 
 
 def random_weights(widths: tuple[int, ...] = (4, 8, 8, 8), seed: int = 0,

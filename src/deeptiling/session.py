@@ -137,9 +137,12 @@ class Session:
             raise DeeptilingError(f"image: {image.shape[2]}x{image.shape[1]} is too small to score; the network "
                                   f"needs at least {self.encoder.min_size} pixels a side")
         grams = {}
-        for layer, f in self.features(image, tuple(LAYER_WEIGHTS), wrap).items():
-            w = None if valid is None else layer_position_weights(valid, self.encoder.stride(layer)).to(f.device)
-            grams[layer] = gram(f[0], w)
+        with torch.no_grad():  # one layer's features at a time (`Encoder.walk`)
+            for layer, f in self._network.walk(image.to(self.compute.device)[None].contiguous(),
+                                               tuple(LAYER_WEIGHTS), wrap):
+                w = None if valid is None else layer_position_weights(valid, self.encoder.stride(layer)).to(f.device)
+                grams[layer] = gram(f[0], w)
+                del f
         return float(gram_loss(grams, self.targets(1, fp32=True), LAYER_WEIGHTS))
 
     def synthesize(self, layout: Layout, extent: int, callback: Callback = ignore, seed: int | None = None,
