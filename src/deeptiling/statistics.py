@@ -46,8 +46,8 @@ def at_least_fp32(values: Tensor) -> Tensor:
 
 class _PartSums(torch.autograd.Function):
     """The sums of outer products behind `gram_of_parts`, with their backward written out: the rows are
-    gathered once (and made fp32), and the gradient scattered back once. Autograd's backward of the same sums over three
-    gathers scattered each gather's gradient into a zeroed copy of all rows and added the copies."""
+    gathered once (and made fp32), and the gradient scattered back once. Autograd's backward of the same sums
+    over three gathers scattered each gather's gradient into a zeroed copy of all rows and added the copies."""
 
     @staticmethod
     def forward(ctx, rows: Tensor, index: Tensor, ends: tuple[int, int], weights: Tensor) -> Tensor:
