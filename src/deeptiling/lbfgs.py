@@ -5,7 +5,7 @@ The iteration is torch.optim.LBFGS's, step for step (`tests/test_lbfgs.py` check
 points): the two-loop recursion over the last `history` pairs, the initial Hessian scale y's / y'y, a first
 step of min(1, 1 / |g|_1) * `step` and then `step`, and torch's own line search. It is written out because
 constructing any torch.optim optimizer imports torch._dynamo: measured here 1.1 s and 150 MB of resident
-memory in every process, about 4 reference evaluations and an eighth of an extend's peak memory
+memory in every process, about 3 reference evaluations and an eighth of an extend's peak memory
 (docs/benchmarks.md, "The optimizer's import").
 """
 
