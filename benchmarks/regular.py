@@ -1,10 +1,11 @@
-"""Regular textures (issue 12): extend right with a term for regular textures off and automatic, side by
+"""Regular textures (issue 12): extend right with a departure for regular textures off and automatic, side by
 side: the shifted Gram matrices (`--shift-weight`, automatic by default) or the spectrum term
-(`--spectrum-weight`, off by default), the other term off. On
-constructed regular textures (a grid, bricks, a weave, with noise and a little perspective), the shared regular
-ones and the shared stochastic ones; with every texture's measured regularity (what sets the weight).
+(`--spectrum-weight`, off by default), the other term off; or the period init (`--init`: seam against auto, the
+terms at their defaults). On constructed regular textures (a grid, bricks, a weave, with noise and a little
+perspective), the shared regular ones, the built-in brick example and the shared stochastic ones; with every
+texture's measured regularity (what sets the weight).
 
-    python benchmarks/regular.py --shared ../shared/textures [--term shift|spectrum] [--only NAME ...]
+    python benchmarks/regular.py --shared ../shared/textures [--term shift|spectrum|init] [--only NAME ...]
                                  [--size 256] [--out DIR]
     python benchmarks/regular.py --shared ../shared/textures --regularity     # the measure alone, no synthesis
 
@@ -83,23 +84,33 @@ def below_the_hole(path: Path, size: int) -> np.ndarray:
 
 
 def exemplars(shared: Path, size: int, only: list[str] | None) -> dict[str, tuple[str, np.ndarray]]:
-    """name -> (kind, pixels): constructed, shared regular and shared stochastic textures."""
+    """name -> (kind, pixels): constructed, shared regular and shared stochastic textures, and the example."""
+    import deeptiling
+
     found = {name: ("constructed", make(size)) for name, make in CONSTRUCTED.items()}
     for path in sorted(set(textures(shared)) | {shared / f"{n}.png" for n in REGULAR_SHARED}):
         if path.exists():
             kind = "regular" if path.stem in REGULAR_SHARED else "stochastic"
             found[path.stem] = (kind, below_the_hole(path, size) if path.stem == "embark_bricks" else
                                 centre_crop(path, size))
+    found["example_brick"] = ("regular", deeptiling.load("example:brick").pixels)  # the README's demo
     return {k: v for k, v in found.items() if only is None or k in only}
 
 
-def run_one(name: str, pixels: np.ndarray, term: str, weight: float | None, out: Path | None) -> dict:
-    """Extend `pixels` right with `term` ("shift" or "spectrum") at `weight` (None: automatic), the other off."""
+def settings(term: str, auto: bool) -> dict:
+    """The options of `term` off or automatic: a term's weight (the other term off), or the init."""
+    if term == "init":
+        return {"init": "auto" if auto else "seam"}
+    other = "spectrum" if term == "shift" else "shift"
+    return {f"{term}_weight": None if auto else 0.0, f"{other}_weight": 0.0}
+
+
+def run_one(name: str, pixels: np.ndarray, term: str, auto: bool, out: Path | None) -> dict:
+    """Extend `pixels` right with `term` ("shift", "spectrum" or "init") off or automatic."""
     import deeptiling
     from deeptiling.evaluation import evaluate
 
-    other = "spectrum" if term == "shift" else "shift"
-    options = deeptiling.Options(**{f"{term}_weight": weight, f"{other}_weight": 0.0})
+    options = deeptiling.Options(**settings(term, auto))
     start = time.perf_counter()
     session = deeptiling.Session(pixels, options)
     result = session.extend(deeptiling.ExtendSpec("right"))
@@ -107,9 +118,10 @@ def run_one(name: str, pixels: np.ndarray, term: str, weight: float | None, out:
     evaluation = evaluate(session, deeptiling.from_array(result.pixels), region=result.original,
                           synthesized=result.synthesized)
     if out is not None:
-        deeptiling.save(result.pixels, out / f"{name}_{'off' if weight == 0 else 'auto'}.png")
+        deeptiling.save(result.pixels, out / f"{name}_{'auto' if auto else 'off'}.png")
     seam = evaluation.seams[0]
-    return {"weight": getattr(session, f"{term}_weight"), "seconds": seconds, "gram": evaluation.gram, "swd": evaluation.swd,
+    setting = session.init if term == "init" else f"{getattr(session, f'{term}_weight'):.2f}"
+    return {"setting": setting, "seconds": seconds, "gram": evaluation.gram, "swd": evaluation.swd,
             "lbp": evaluation.lbp, "copy": evaluation.copy, "seam": evaluation.seam_worst,
             "regularity": evaluation.regularity, "continuity": seam.continuity,
             "continuity_exemplar": seam.continuity_exemplar}
@@ -119,8 +131,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--shared", type=Path, required=True)
     parser.add_argument("--size", type=int, default=256)
-    parser.add_argument("--term", choices=("shift", "spectrum"), default="shift",
-                        help="the term compared off and automatic (default: shift)")
+    parser.add_argument("--term", choices=("shift", "spectrum", "init"), default="shift",
+                        help="the departure compared off and automatic (default: shift)")
     parser.add_argument("--only", nargs="+")
     parser.add_argument("--out", type=Path)
     parser.add_argument("--regularity", action="store_true",
@@ -140,23 +152,24 @@ def main() -> None:
         return
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
-    rows, ratios = [], {k: [] for k in ("gram", "swd", "lbp", "seam")}
+    rows, ratios = [], {kind: {k: [] for k in ("gram", "swd", "lbp", "seam")} for kind in ("regular", "stochastic")}
     for name, (kind, pixels) in found.items():
-        off = run_one(name, pixels, args.term, 0.0, args.out)
-        auto = run_one(name, pixels, args.term, None, args.out)
+        off = run_one(name, pixels, args.term, False, args.out)
+        auto = run_one(name, pixels, args.term, True, args.out)
         for setting, r in (("off", off), ("auto", auto)):
-            rows.append([name, kind, setting, f"{r['weight']:.2f}", f"{r['seconds']:.0f}", f"{r['gram']:.3e}",
+            rows.append([name, kind, setting, r["setting"], f"{r['seconds']:.0f}", f"{r['gram']:.3e}",
                          f"{r['swd']:.3e}", f"{r['lbp']:.4f}", f"{r['copy']:.3f}", f"{r['seam']:.2f}",
                          "-" if r["regularity"] is None else f"{r['regularity']:.3f}",
                          f"{r['continuity']:.2f} ({r['continuity_exemplar']:.2f})"])
-        if kind == "stochastic":
-            for k in ratios:
-                ratios[k].append(auto[k] / off[k])
-    table(["texture", "kind", args.term, "weight", "s", "gram", "swd", "lbp", "copy", "seam", "regularity",
-           "continuity (exemplar)"], rows)
-    if any(ratios.values()):
-        print("\nstochastic textures, automatic over off, median: " +
-              ", ".join(f"{k} {statistics.median(v):.3f}" for k, v in ratios.items()))
+        group = ratios["stochastic" if kind == "stochastic" else "regular"]  # constructed ones are regular
+        for k in group:
+            group[k].append(auto[k] / off[k])
+    table(["texture", "kind", args.term, "weight" if args.term != "init" else "init", "s", "gram", "swd", "lbp",
+           "copy", "seam", "regularity", "continuity (exemplar)"], rows)
+    for group, by_metric in ratios.items():
+        if any(by_metric.values()):
+            print(f"\n{group} textures, automatic over off, median: " +
+                  ", ".join(f"{k} {statistics.median(v):.3f}" for k, v in by_metric.items()))
 
 
 if __name__ == "__main__":

@@ -172,3 +172,13 @@ def test_sigint_to_a_real_process_exits_cleanly(wall, tiny_weights, tmp_path):
     assert proc.returncode == 130
     assert "interrupted; nothing was written" in err and "Traceback" not in err
     assert sorted(os.listdir(tmp_path)) == ["tiny.pth", "wall.png"]
+
+
+def test_the_period_init_on_an_exemplar_without_a_period_is_one_line_and_exit_2(capsys, tiny_weights, tmp_path):
+    noise = tmp_path / "noise.png"
+    Image.fromarray(np.random.default_rng(0).integers(0, 256, (48, 48, 3), dtype=np.uint8)).save(noise)
+    out = tmp_path / "o.png"
+    code, _, err = run(capsys, "extend", noise, "-o", out, "--init", "period", "--weights", tiny_weights, *FAST)
+    assert code == 2
+    assert "init: got 'period', expected an exemplar that repeats along two directions" in err
+    assert err.count("\n") == 1 and not out.exists()

@@ -25,7 +25,7 @@ def test_overrides():
 
 @pytest.mark.parametrize("kwargs, message", [
     ({"preset": "slow"}, "preset: got 'slow', expected one of fast, draft, paper"),
-    ({"init": "zeros"}, "init: got 'zeros', expected one of seam, noise"),
+    ({"init": "zeros"}, "init: got 'zeros', expected one of auto, period, seam, noise"),
     ({"device": "tpu"}, "device: got 'tpu', expected one of auto, cpu, cuda, mps (or cuda:N)"),
     ({"precision": "fp8"}, "precision: got 'fp8', expected one of auto, fp32, bf16"),
     ({"iterations": (0,)}, "iterations: got (0,), expected positive integers"),

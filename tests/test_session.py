@@ -139,7 +139,7 @@ def test_pixels_outside_the_valid_region_are_not_left_black(texture, encoder, mo
     monkeypatch.setattr(synthesis.Objective, "__init__", spy)
     session(texture, encoder).extend(ExtendSpec("right", (1, 0.5)))  # the lower right quarter is invalid
     invalid = ~seen[0].valid
-    assert invalid.any() and (seen[0].canvas[:, invalid] > 0).float().mean() > 0.99
+    assert invalid.any() and (seen[0].canvas[:, invalid] != 0).float().mean() > 0.99
 
 
 def test_activations_are_counted_per_layer(encoder):

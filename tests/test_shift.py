@@ -126,7 +126,9 @@ def test_the_weight_is_automatic_for_regular_exemplars_and_stochastic_ones_are_u
 
 def test_the_term_pulls_the_new_tile_s_shifted_statistics_towards_the_exemplar_s(encoder):
     def shifted_loss(weight: float) -> float:
-        options = dataclasses.replace(TINY, shift_weight=weight, histogram_weight=0.0, iterations=(30,))
+        # The seam init: the period init starts the grid in phase, leaving the term nothing to pull.
+        options = dataclasses.replace(TINY, shift_weight=weight, histogram_weight=0.0, iterations=(30,),
+                                      init="seam")
         session = Session(grid_pixels(), options, encoder=encoder)
         result = session.extend(ExtendSpec("right"))
         measure = dataclasses.replace(session._shift(1), weight=1.0)

@@ -72,7 +72,8 @@ def test_the_term_pulls_the_new_tile_towards_the_exemplar_s_spectrum(encoder):
     from deeptiling.metrics import spectrum_distance
 
     def distance(weight):
-        options = dataclasses.replace(TINY, spectrum_weight=weight, iterations=(30,))
+        # The seam init: the period init starts the grid in phase, leaving the term little to pull.
+        options = dataclasses.replace(TINY, spectrum_weight=weight, iterations=(30,), init="seam")
         result = Session(grid_pixels(), options, encoder=encoder).extend(ExtendSpec("right"))
         tile = torch.from_numpy(result.pixels[:, 48:].astype(np.float32).mean(2) / 255)
         return spectrum_distance(tile, torch.from_numpy(grid_pixels().astype(np.float32).mean(2) / 255))

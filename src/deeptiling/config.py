@@ -8,7 +8,7 @@ from dataclasses import dataclass, field, fields, replace
 from .errors import invalid
 
 DIRECTIONS = ("right", "left", "up", "down")
-INITS = ("seam", "noise")
+INITS = ("auto", "period", "seam", "noise")
 OPTIMIZERS = ("lbfgs", "adam")
 DEVICES = ("auto", "cpu", "cuda", "mps")
 PRECISIONS = ("auto", "fp32", "bf16")
@@ -57,6 +57,8 @@ class Schedule:
     shift_weight: float = option(10.0, "weight of the shifted Gram matrices for a regular exemplar, times how "
                                        "regular it is (0: the paper's)")
     seam_correction: bool = option(True, "remove the cut at each seam in the gradient domain")
+    period_init: bool = option(True, "init auto: start a regular exemplar's new pixels from its own content one "
+                                     "period on (off: the paper's seam init)")
 
     def __post_init__(self):
         _check_choice("optimizer", self.optimizer, OPTIMIZERS)
@@ -84,7 +86,7 @@ PRESETS = {
     "draft": Schedule(iterations=(60, 20, 8)),
     # As published: Adam, lr 5e-4, 100 000 iterations at full resolution.
     "paper": Schedule("adam", 5e-4, (1,), (100_000,), region_weight=0.0, histogram_weight=0.0, shift_weight=0.0,
-                      seam_correction=False),
+                      seam_correction=False, period_init=False),
 }
 
 
@@ -121,7 +123,11 @@ class Options:
     seam_correction: bool | None = option(
         None, "remove the cut at each seam in the gradient domain, in the new pixels only "
               "(default: the preset's, fast on, paper off)")
-    init: str = option("seam", "start of the new pixels: seam (the paper's mirror + noise) or noise", INITS)
+    init: str = option(
+        "auto", "start of the new pixels: seam (the paper's mirror + noise), noise, or period (a regular "
+                "exemplar's own content one period on, along the lattice its autocorrelation peaks at); auto: "
+                "period for regular exemplars (as --shift-weight auto judges them) where the preset departs from "
+                "the paper (fast, draft), else seam", INITS)
     alpha: float | None = option(None, "seam init attenuation per pixel; default -50 ln(0.5)/c (the paper)")
     seed: int = option(0, "random seed; a seed repeats a run exactly on the same machine")
     device: str = option("auto", "auto picks cuda, then mps, then cpu", DEVICES)

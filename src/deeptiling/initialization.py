@@ -1,4 +1,5 @@
-"""Starting values for the pixels to synthesize: white noise, or the paper's seam-removal init (eq. 3)."""
+"""Starting values for the pixels to synthesize: white noise, the paper's seam-removal init (eq. 3), or a regular
+exemplar's own content one period on."""
 
 from __future__ import annotations
 
@@ -79,3 +80,49 @@ def seam_init(canvas: Tensor, known: Tensor, alpha: float, generator: torch.Gene
     mirrored, j = mirror_about_known(canvas, known, wrap)
     w1 = seam_weight(j, alpha)
     return torch.where(known, canvas, w1 * mirrored + (1 - w1) * random_colour(canvas, known, generator))
+
+
+def period_source(known: Tensor, basis: np.ndarray, wrap: bool = False) -> Tensor:
+    """For every pixel of `known` (H, W), the flat index of the known pixel p - v it continues, v the shortest
+    translation of the lattice `basis` (2, 2), (dy, dx) rows in pixels, that lands on a known pixel (rounded
+    to the pixel grid); itself where known, -1 where no translation within the canvas's diagonal does. With
+    `wrap` (a torus) translations wrap around the edges."""
+    h, w = known.shape
+    diagonal = math.hypot(h, w)
+    k = int(diagonal / min(np.hypot(*basis[0]), np.hypot(*basis[1]), diagonal)) + 1
+    i, j = np.mgrid[-k: k + 1, -k: k + 1].reshape(2, -1, 1)
+    shifts = np.unique(np.rint(i * basis[0] + j * basis[1]).astype(np.int64), axis=0)
+    length = np.hypot(*shifts.T)
+    shifts = shifts[np.argsort(length, kind="stable")]
+    length = np.sort(length)
+    shifts = shifts[(length > 0) & (length <= diagonal)]
+    flat = known.flatten().numpy()
+    source = np.where(flat, np.arange(h * w), -1)
+    todo = np.flatnonzero(~flat)
+    for dy, dx in shifts:
+        if len(todo) == 0:
+            break
+        y, x = todo // w - dy, todo % w - dx
+        if wrap:
+            y, x = y % h, x % w
+        inside = (y >= 0) & (y < h) & (x >= 0) & (x < w)
+        hit = np.zeros(len(todo), bool)
+        hit[inside] = flat[y[inside] * w + x[inside]]
+        source[todo[hit]] = y[hit] * w + x[hit]
+        todo = todo[~hit]
+    return torch.from_numpy(source)
+
+
+def period_init(canvas: Tensor, known: Tensor, basis: np.ndarray, fallback: Tensor, generator: torch.Generator,
+                wrap: bool = False) -> Tensor:
+    """A regular exemplar continued by its period lattice (`period_source`): each unknown pixel takes the
+    known pixel one or more periods back, plus `random_colour`'s noise about 0 (so that the seed still
+    matters); `fallback` (C, H, W) where no period reaches a known pixel.
+
+    Departure (issue 12): the paper starts from its mirror (eq. 3), whose rows and lines meet the original's
+    mirrored, out of phase, and Gram matrices do not move a whole row. Started in phase, the coarsest stage keeps
+    the rows level and the lines continuing (docs/benchmarks.md, "Regular textures: the period init")."""
+    source = period_source(known, basis, wrap)
+    noise = random_colour(canvas, known, generator)
+    copied = canvas.flatten(1)[:, source.clamp_min(0)].view_as(canvas) + noise - noise.mean((1, 2), keepdim=True)
+    return torch.where(known, canvas, torch.where((source >= 0).view_as(known), copied, fallback))

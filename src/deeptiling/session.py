@@ -24,7 +24,7 @@ from .layouts import Box, Placement, extend_layout, tileable_layout
 from .statistics import (feature_rows, gram, gram_loss, histogram_directions, layer_position_weights, reached,
                          shifted_gram)
 from .metrics import centre_crop
-from .spectrum import SPECTRUM_WEIGHT, modulus, regular_weight, spectrum_view
+from .spectrum import SPECTRUM_WEIGHT, lattice, modulus, regular_weight, spectrum_view
 from .synthesis import (LAYER_WEIGHTS, REGION_FADE, SHIFT_LAYERS, HistogramTerm, Layout, ShiftTerm,
                         SpectrumTerm, covered, downsample, shift_masks, synthesize, synthesized_box)
 from .material import Map, Material, as_material
@@ -95,11 +95,19 @@ class Session:
         self.exemplar = self.material.rgb()
         # The terms for regular textures, where their weights are automatic: on for regular exemplars, off for
         # stochastic ones; a fill learning from its own image has holes in its spectrum and statistics.
-        regular = regular_weight(self.exemplar[:3].mean(0)) if self.known is None and (
-            options.spectrum_weight is None or options.shift_weight is None) else 0.0
+        grey = self.exemplar[:3].mean(0)
+        regular = regular_weight(grey) if self.known is None and (
+            options.spectrum_weight is None or options.shift_weight is None or options.init == "auto") else 0.0
         self.spectrum_weight = SPECTRUM_WEIGHT * regular if options.spectrum_weight is None else options.spectrum_weight
         self.shift_weight = self.schedule.shift_weight * regular if options.shift_weight is None else \
             options.shift_weight
+        # The period init's lattice (`spectrum.lattice`): asked for, or automatic for a regular exemplar.
+        period = options.init == "period" or (options.init == "auto" and self.schedule.period_init and regular > 0)
+        self.lattice = lattice(grey, self.known) if period else None
+        if options.init == "period" and self.lattice is None:
+            raise invalid("init", "period", "an exemplar that repeats along two directions: no period lattice "
+                                            "was found in this one (use auto or seam)")
+        self.init = "period" if self.lattice is not None else "noise" if options.init == "noise" else "seam"
         self._targets: dict[tuple[int, bool], dict[str, Tensor]] = {}
         self._shift_targets: dict[int, dict] = {}
         self._histograms: dict[int, HistogramTerm] = {}
@@ -150,7 +158,8 @@ class Session:
         """Run the configured optimization on any layout; `extent` is the paper's c for the seam init.
         `seed` seeds the init's noise (default: the options' seed). `closed`: the new pixels are a large part
         of the window and surrounded by known ones (a tileable band, a Wang tile's interior); the region term
-        is then off unless --region-weight sets it. `tiled`: the window of a grow or fill tile, where the
+        is then off unless --region-weight sets it, and init auto is the seam init (the period init copied
+        the same known edges into every Wang interior: the set's tiles came out alike). `tiled`: the window of a grow or fill tile, where the
         region term fades in from the known pixels (`synthesis.REGION_FADE`).
 
         Departure, measured: in such layouts the region term makes the new pixels beside the known ones an
@@ -170,7 +179,8 @@ class Session:
             rgb = synthesize(layout, self.targets, self._working, self.compute, schedule, self.options, alpha,
                              callback, self.options.seed if seed is None else seed, self._spectrum,
                              self._shift if self.shift_weight > 0 else None,
-                             self._histogram if schedule.histogram_weight > 0 else None)
+                             self._histogram if schedule.histogram_weight > 0 else None,
+                             None if closed and self.options.init == "auto" else self.lattice)
         except (torch.OutOfMemoryError, MemoryError, RuntimeError) as e:
             if not isinstance(e, (torch.OutOfMemoryError, MemoryError)) and "alloc" not in str(e).lower():
                 raise

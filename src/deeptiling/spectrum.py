@@ -1,5 +1,5 @@
 """The spectrum constraint for regular textures (Liu, Gousseau and Xia 2016, "Texture synthesis through
-convolutional neural networks and spectrum constraints"), and how regular an exemplar is.
+convolutional neural networks and spectrum constraints"), how regular an exemplar is, and its period lattice.
 
 Gram matrices keep which features occur, not where, so a grid's period and orientation drift. Liu et al. add
 the distance of the image to the set of images with the exemplar's Fourier modulus: ||I - P(I)||^2, with
@@ -94,3 +94,65 @@ def regular_weight(grey: Tensor) -> float:
     only constrain, up to 1 for regular ones."""
     share = (peak_share(grey) - REGULAR_FROM) / (REGULAR_AT - REGULAR_FROM)
     return min(1.0, max(0.0, share))
+
+
+# `lattice`: an autocorrelation peak is a local maximum over this many pixels square, at least this correlated
+# (1 is the texture itself), more than MIN_PERIOD pixels from 0; of the peaks within LATTICE_TOLERANCE of the
+# strongest, the shortest is a period. Measured at 256x256 (benchmarks/regular.py): constructed grids, bricks
+# and weaves peak at 0.85-0.92, embark_bricks and swl_input at 0.50-0.52, the brick example at 0.52; white
+# noise stays near 0.
+PEAK_NEIGHBOURHOOD = 5
+MIN_CORRELATION = 0.3
+MIN_PERIOD = 2
+LATTICE_TOLERANCE = 0.9
+
+
+def autocorrelation(grey: Tensor, known: Tensor | None = None) -> Tensor:
+    """The normalized autocorrelation (2h+1, 2w+1) of a texture (H, W), displacements up to h = H // 2 and
+    w = W // 2, 1 at the centre: each displacement's mean product over the pixel pairs it has, so a small
+    overlap is not a small correlation. With `known` (H, W) bool, only pairs of known pixels count (a
+    normalized convolution: the product of the masked image's autocorrelation over the mask's)."""
+    mask = torch.ones(grey.shape, dtype=torch.float64) if known is None else known.double()
+    g = (grey.double() - grey.double()[mask > 0].mean()) * mask
+    size = (2 * grey.shape[0], 2 * grey.shape[1])  # zero padding: no wrap-around
+
+    def correlate(x: Tensor) -> Tensor:
+        return torch.fft.fftshift(torch.fft.irfft2(torch.fft.rfft2(x, size).abs().pow(2), size))
+
+    pairs = correlate(mask).round()
+    ac = correlate(g) / pairs.clamp_min(1)
+    ch, cw = grey.shape[0], grey.shape[1]
+    h, w = grey.shape[0] // 2, grey.shape[1] // 2
+    return (ac / ac[ch, cw].clamp_min(1e-30))[ch - h: ch + h + 1, cw - w: cw + w + 1]
+
+
+def lattice(grey: Tensor, known: Tensor | None = None) -> np.ndarray | None:
+    """The period lattice of a texture (H, W): a basis (2, 2) of two non-parallel displacements (dy, dx) in
+    pixels by which it repeats, from its autocorrelation's peaks, or None where it has no two such periods.
+
+    The first is the shortest of the strongest peaks; the second the shortest of the strongest peaks not
+    parallel to it (at least 0.2 of a radian's sine apart). A grid of period p gives (0, p) and (p, 0), a
+    running bond of bricks w x h gives (h, +-w/2) and (h, -+w/2)."""
+    ac = autocorrelation(grey, known).numpy()
+    centre = np.array(ac.shape) // 2
+    peak = (ac == ndimage.maximum_filter(ac, size=PEAK_NEIGHBOURHOOD)) & (ac >= MIN_CORRELATION)
+    found = np.argwhere(peak)
+    offsets = found - centre
+    strength = ac[found[:, 0], found[:, 1]]
+    far = np.hypot(*offsets.T) > MIN_PERIOD
+    offsets, strength = offsets[far], strength[far]
+    first = _shortest_strong(offsets, strength)
+    if first is None:
+        return None
+    cross = offsets[:, 0] * first[1] - offsets[:, 1] * first[0]
+    sine = np.abs(cross) / np.maximum(np.hypot(*offsets.T) * np.hypot(*first), 1e-12)
+    second = _shortest_strong(offsets[sine > 0.2], strength[sine > 0.2])
+    return None if second is None else np.stack([first, second]).astype(np.float64)
+
+
+def _shortest_strong(offsets: np.ndarray, strength: np.ndarray) -> np.ndarray | None:
+    """The shortest of `offsets` (N, 2) whose `strength` is within LATTICE_TOLERANCE of the largest."""
+    if len(offsets) == 0:
+        return None
+    strong = offsets[strength >= LATTICE_TOLERANCE * strength.max()]
+    return strong[np.argmin(np.hypot(*strong.T))]

@@ -7,6 +7,7 @@ import dataclasses
 import time
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -16,9 +17,9 @@ from .config import Options, Schedule
 from .encoder import Encoder
 from .events import Callback, StageStarted, Step
 from .hardware import Compute
-from .initialization import mirror_source, noise_init, seam_init
+from .initialization import mirror_source, noise_init, period_init, seam_init
 from .poisson import SEAM_WIDTH, seam_correction
-from .spectrum import spectrum_loss, spectrum_view
+from .spectrum import MIN_PERIOD, spectrum_loss, spectrum_view
 from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, at_least_fp32, fade_in, feature_rows, gram_loss, gram_of_parts,
                          histogram_loss, layer_position_weights, quantiles, reached, shift_mask, shifted_gram)
 
@@ -353,16 +354,24 @@ def receptive_crop(synth: Tensor, reach: int, cell: int) -> tuple[int, int, int,
     return y0, min(height, int(rows[-1]) + 1 + reach), x0, min(width, int(cols[-1]) + 1 + reach)
 
 
-def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator) -> Tensor:
-    """The starting canvas: the paper's seam-removal init or white noise in the pixels to synthesize."""
-    if init == "seam":
-        return seam_init(layout.canvas, layout.known, alpha, generator, layout.wrap)
-    return noise_init(layout.canvas, layout.known, generator)
+def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator,
+            lattice: np.ndarray | None = None) -> Tensor:
+    """The starting canvas: white noise (`init` noise), or the paper's seam-removal init, in the pixels to
+    synthesize; with a `lattice` (the exemplar's period basis at this layout's scale, `spectrum.lattice`) the
+    pixels one or more periods from known ones continue them (`period_init`) and the rest start from the seam
+    init. A lattice whose periods are shorter than MIN_PERIOD pixels at this scale is left out: the scale
+    cannot hold it."""
+    if init == "noise":
+        return noise_init(layout.canvas, layout.known, generator)
+    start = seam_init(layout.canvas, layout.known, alpha, generator, layout.wrap)
+    if lattice is None or np.hypot(*lattice.T).min() < MIN_PERIOD:
+        return start
+    return period_init(layout.canvas, layout.known, lattice, start, generator, layout.wrap)
 
 
 def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, schedule: Schedule,
                options: Options, alpha: float, callback: Callback, seed: int, spectrum_at=None,
-               shift_at=None, histogram_at=None) -> Tensor:
+               shift_at=None, histogram_at=None, lattice: np.ndarray | None = None) -> Tensor:
     """Optimize `layout`'s synthesized pixels coarse to fine; returns the full-resolution canvas.
 
     `targets_at(scale)` gives the exemplar's Gram matrices at that downsampling factor, `spectrum_at(stage,
@@ -370,7 +379,9 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
     stage's `ShiftTerm`, and `histogram_at(scale)`, if given, the stage's `HistogramTerm`. Stages whose canvas
     would be smaller than the encoder's minimum are skipped. With `options.time_limit` the best canvas so far
     is kept when time runs out and upsampled to full resolution. `schedule.seam_correction` then applies the
-    gradient-domain seam correction. `seed` seeds the init's noise.
+    gradient-domain seam correction. `seed` seeds the init's noise. `lattice`, if given (the exemplar's
+    period basis in full-resolution pixels, where the init is `period`), starts the coarsest stage from the
+    period init (`initial`); otherwise `options.init` is noise, or the seam init.
     """
     generator = torch.Generator().manual_seed(seed)
     start = time.perf_counter()
@@ -382,7 +393,8 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         stage = layout.at_scale(scale)
         if current is None:
             # Departure: at a coarse stage alpha is per coarse pixel, i.e. the same physical distance.
-            free = initial(stage, options.init, alpha * scale, generator)
+            free = initial(stage, options.init, alpha * scale, generator,
+                           None if lattice is None else lattice / scale)
         else:
             free = upsample_synthesized(current, previous.synth, stage.size, layout.wrap)
         # Pixels outside the valid region are never scored, but the convolutions beside it see them: they start
