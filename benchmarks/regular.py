@@ -164,7 +164,7 @@ def main() -> None:
         group = ratios["stochastic" if kind == "stochastic" else "regular"]  # constructed ones are regular
         for k in group:
             group[k].append(auto[k] / off[k])
-    table(["texture", "kind", args.term, "weight" if args.term != "init" else "init", "s", "gram", "swd", "lbp",
+    table(["texture", "kind", args.term, "weight" if args.term != "init" else "used", "s", "gram", "swd", "lbp",
            "copy", "seam", "regularity", "continuity (exemplar)"], rows)
     for group, by_metric in ratios.items():
         if any(by_metric.values()):
