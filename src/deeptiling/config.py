@@ -126,8 +126,8 @@ class Options:
     init: str = option(
         "auto", "start of the new pixels: seam (the paper's mirror + noise), noise, or period (a regular "
                 "exemplar's own content one period on, along the lattice its autocorrelation peaks at); auto: "
-                "period for regular exemplars (as --shift-weight auto judges them) where the preset departs from "
-                "the paper (fast, draft), else seam", INITS)
+                "period for regular exemplars (as --shift-weight auto judges them) with fast and draft, except in "
+                "tileable bands and Wang interiors; else seam", INITS)
     alpha: float | None = option(None, "seam init attenuation per pixel; default -50 ln(0.5)/c (the paper)")
     seed: int = option(0, "random seed; a seed repeats a run exactly on the same machine")
     device: str = option("auto", "auto picks cuda, then mps, then cpu", DEVICES)
