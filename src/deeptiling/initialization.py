@@ -119,7 +119,7 @@ def period_init(canvas: Tensor, known: Tensor, basis: np.ndarray, fallback: Tens
     known pixel one or more periods back, plus `random_colour`'s noise about 0 (so that the seed still
     matters); `fallback` (C, H, W) where no period reaches a known pixel.
 
-    Departure (issue 12): the paper starts from its mirror (eq. 3), whose rows and lines meet the original's
+    Departure (regular textures): the paper starts from its mirror (eq. 3), whose rows and lines meet the original's
     mirrored, out of phase, and Gram matrices do not move a whole row. Started in phase, the coarsest stage keeps
     the rows level and the lines continuing (docs/benchmarks.md, "Regular textures: the period init")."""
     source = period_source(known, basis, wrap)

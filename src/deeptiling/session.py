@@ -159,8 +159,8 @@ class Session:
         `seed` seeds the init's noise (default: the options' seed). `closed`: the new pixels are a large part
         of the window and surrounded by known ones (a tileable band, a Wang tile's interior); the region term
         is then off unless --region-weight sets it, and init auto is the seam init (the period init copied
-        the same known edges into every Wang interior: the set's tiles came out alike). `tiled`: the window of a grow or fill tile, where the
-        region term fades in from the known pixels (`synthesis.REGION_FADE`).
+        the same known edges into every Wang interior: the set's tiles came out alike). `tiled`: the window of
+        a grow or fill tile, where the region term fades in from the known pixels (`synthesis.REGION_FADE`).
 
         Departure, measured: in such layouts the region term makes the new pixels beside the known ones an
         outlier line (a Wang interior of embark_1: neighbouring-column steps of 11.2 two pixels inside the

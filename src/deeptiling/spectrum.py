@@ -98,13 +98,16 @@ def regular_weight(grey: Tensor) -> float:
 
 # `lattice`: an autocorrelation peak is a local maximum over this many pixels square, at least this correlated
 # (1 is the texture itself), more than MIN_PERIOD pixels from 0; of the peaks within LATTICE_TOLERANCE of the
-# strongest, the shortest is a period. Measured at 256x256 (benchmarks/regular.py): constructed grids, bricks
-# and weaves peak at 0.85-0.92, embark_bricks and swl_input at 0.50-0.52, the brick example at 0.52; white
-# noise stays near 0.
+# strongest, the shortest is a period; two periods whose angle has a sine under PARALLEL_SINE are parallel.
+# Measured at 256x256 (benchmarks/regular.py): constructed grids, bricks and weaves peak at 0.85-0.92,
+# embark_bricks and swl_input at 0.50-0.52, the brick example at 0.52; white noise stays near 0. A tolerance of
+# 0.95 took embark_bricks' stretcher period (32 px) instead of its headers' (11 px): no better to look at,
+# gram 0.96x, swd 1.09x, band seam 1.05 -> 1.26.
 PEAK_NEIGHBOURHOOD = 5
 MIN_CORRELATION = 0.3
 MIN_PERIOD = 2
 LATTICE_TOLERANCE = 0.9
+PARALLEL_SINE = 0.2
 
 
 def autocorrelation(grey: Tensor, known: Tensor | None = None) -> Tensor:
@@ -131,8 +134,8 @@ def lattice(grey: Tensor, known: Tensor | None = None) -> np.ndarray | None:
     pixels by which it repeats, from its autocorrelation's peaks, or None where it has no two such periods.
 
     The first is the shortest of the strongest peaks; the second the shortest of the strongest peaks not
-    parallel to it (at least 0.2 of a radian's sine apart). A grid of period p gives (0, p) and (p, 0), a
-    running bond of bricks w x h gives (h, +-w/2) and (h, -+w/2)."""
+    parallel to it. Up to sign, a grid of period p gives (0, p) and (p, 0), a running bond of bricks w x h
+    (each row offset by half a brick) (h, w/2) and (h, -w/2)."""
     ac = autocorrelation(grey, known).numpy()
     centre = np.array(ac.shape) // 2
     peak = (ac == ndimage.maximum_filter(ac, size=PEAK_NEIGHBOURHOOD)) & (ac >= MIN_CORRELATION)
@@ -146,7 +149,8 @@ def lattice(grey: Tensor, known: Tensor | None = None) -> np.ndarray | None:
         return None
     cross = offsets[:, 0] * first[1] - offsets[:, 1] * first[0]
     sine = np.abs(cross) / np.maximum(np.hypot(*offsets.T) * np.hypot(*first), 1e-12)
-    second = _shortest_strong(offsets[sine > 0.2], strength[sine > 0.2])
+    apart = sine >= PARALLEL_SINE
+    second = _shortest_strong(offsets[apart], strength[apart])
     return None if second is None else np.stack([first, second]).astype(np.float64)
 
 
