@@ -136,3 +136,21 @@ def test_the_period_init_asked_for_on_an_exemplar_without_a_period_is_refused(en
     with pytest.raises(InvalidParameter, match="init: got 'period', expected an exemplar that repeats along two "
                                                "directions"):
         Session(noise, Options(init="period", device="cpu", precision="fp32"), encoder=encoder)
+
+
+def test_closed_layouts_keep_the_seam_init_under_auto_and_take_the_period_init_when_asked(encoder, monkeypatch):
+    from deeptiling import synthesis
+    from deeptiling.config import TileableSpec
+
+    given = []
+
+    def spy(layout, init, alpha, generator, lattice=None):
+        given.append(lattice)
+        return initial(layout, init, alpha, generator, lattice)
+
+    monkeypatch.setattr(synthesis, "initial", spy)
+    Session(grid_pixels(), TINY, encoder=encoder).tileable(TileableSpec(keep=0.5))
+    asked = Session(grid_pixels(), dataclasses.replace(TINY, init="period"), encoder=encoder)
+    result = asked.tileable(TileableSpec(keep=0.5))  # on a torus: the copies wrap around the edges
+    assert given[0] is None and as_set(given[1]) == {(0, 12), (12, 0)}
+    assert np.array_equal(result.pixels[12:36, 12:36], grid_pixels()[12:36, 12:36])
