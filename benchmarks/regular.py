@@ -166,9 +166,9 @@ def main() -> None:
             group[k].append(auto[k] / off[k])
     table(["texture", "kind", args.term, "weight" if args.term != "init" else "used", "s", "gram", "swd", "lbp",
            "copy", "seam", "regularity", "continuity (exemplar)"], rows)
-    for group, by_metric in ratios.items():
+    for label, by_metric in ratios.items():
         if any(by_metric.values()):
-            print(f"\n{group} textures, automatic over off, median: " +
+            print(f"\n{label} textures, automatic over off, median: " +
                   ", ".join(f"{k} {statistics.median(v):.3f}" for k, v in by_metric.items()))
 
 

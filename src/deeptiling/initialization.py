@@ -93,8 +93,8 @@ def period_source(known: Tensor, basis: np.ndarray, wrap: bool = False) -> Tenso
     i, j = np.mgrid[-k: k + 1, -k: k + 1].reshape(2, -1, 1)
     shifts = np.unique(np.rint(i * basis[0] + j * basis[1]).astype(np.int64), axis=0)
     length = np.hypot(*shifts.T)
-    shifts = shifts[np.argsort(length, kind="stable")]
-    length = np.sort(length)
+    order = np.argsort(length, kind="stable")
+    shifts, length = shifts[order], length[order]
     shifts = shifts[(length > 0) & (length <= diagonal)]
     flat = known.flatten().numpy()
     source = np.where(flat, np.arange(h * w), -1)
@@ -119,9 +119,10 @@ def period_init(canvas: Tensor, known: Tensor, basis: np.ndarray, fallback: Tens
     known pixel one or more periods back, plus `random_colour`'s noise about 0 (so that the seed still
     matters); `fallback` (C, H, W) where no period reaches a known pixel.
 
-    Departure (regular textures): the paper starts from its mirror (eq. 3), whose rows and lines meet the original's
-    mirrored, out of phase, and Gram matrices do not move a whole row. Started in phase, the coarsest stage keeps
-    the rows level and the lines continuing (docs/benchmarks.md, "Regular textures: the period init")."""
+    Departure (regular textures): the paper starts from its mirror (eq. 3), whose rows and lines meet the
+    original's mirrored, out of phase, and Gram matrices do not move a whole row. Started in phase, the coarsest
+    stage keeps the rows level and the lines continuing (docs/benchmarks.md, "Regular textures: the period
+    init")."""
     source = period_source(known, basis, wrap)
     noise = random_colour(canvas, known, generator)
     copied = canvas.flatten(1)[:, source.clamp_min(0)].view_as(canvas) + noise - noise.mean((1, 2), keepdim=True)

@@ -107,13 +107,18 @@ class Session:
         if options.init == "period" and self.lattice is None:
             raise invalid("init", "period", "an exemplar that repeats along two directions: no period lattice "
                                             "was found in this one (use auto or seam)")
-        self.init = "period" if self.lattice is not None else "noise" if options.init == "noise" else "seam"
         self._targets: dict[tuple[int, bool], dict[str, Tensor]] = {}
         self._shift_targets: dict[int, dict] = {}
         self._histograms: dict[int, HistogramTerm] = {}
         memory_format = torch.channels_last if self.compute.channels_last else torch.contiguous_format
         self._network = self.encoder.to(self.compute.device, memory_format=memory_format)  # fp32: reported losses
         self._working = self.compute.working(self._network)  # what synthesis runs
+
+    @property
+    def init(self) -> str:
+        """The init the synthesis starts from: `options.init` with auto resolved (period, seam or noise); closed
+        layouts under auto take the seam init all the same (`synthesize`)."""
+        return "period" if self.lattice is not None else "noise" if self.options.init == "noise" else "seam"
 
     def _exemplar_at(self, scale: int) -> tuple[Tensor, Tensor | None]:
         """The exemplar (3K, h, w) downsampled by `scale`, and the pixels of it known there (None: all)."""
