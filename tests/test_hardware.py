@@ -1,15 +1,19 @@
 """Device and precision: the bf16 working copy of the encoder computes what autocast computes, and runs in
 the layout it is fastest in."""
 
+import numpy as np
 import pytest
 import torch
 
 from deeptiling import hardware
+from deeptiling.config import Options
 from deeptiling.encoder import Encoder, random_weights
 from deeptiling.errors import DeeptilingError
 from deeptiling.hardware import Compute, resolve
-from deeptiling.statistics import gram
+from deeptiling.session import Session
+from deeptiling.statistics import gram, gram_loss
 from deeptiling.synthesis import LAYER_WEIGHTS, Layout, Objective
+from deeptiling.texture import from_array
 
 
 def test_the_bf16_working_copy_matches_autocast_and_leaves_the_fp32_encoder_alone():
@@ -25,7 +29,7 @@ def test_the_bf16_working_copy_matches_autocast_and_leaves_the_fp32_encoder_alon
     for layer in layers:
         assert got[layer].dtype == torch.bfloat16
         assert torch.equal(got[layer], expected[layer])
-    assert encoder.input.weight.dtype == torch.float32  # reported losses still run in fp32
+    assert encoder.input.weight.dtype == torch.float32  # the caller's encoder is left as it was
 
 
 def test_fp32_works_on_the_encoder_itself():
@@ -92,3 +96,22 @@ def test_a_missing_device_is_named(monkeypatch):
     fake_cuda(monkeypatch, present=False, native_bf16=False)
     with pytest.raises(DeeptilingError, match=r"device: got 'cuda', but this PyTorch build sees no cuda device"):
         resolve("cuda", "auto")
+
+
+def test_a_bf16_session_keeps_one_network_and_scores_with_it():
+    # The bf16 working copy is the session's only network: no fp32 copy is held for the reported losses (42 MB
+    # of the real one), and the loss is eq. (2) of that network's features, its Gram matrices in fp32.
+    given = Encoder(random_weights(seed=3))
+    rng = np.random.default_rng(0)
+    session = Session(from_array(rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)),
+                      Options(device="cpu", precision="bf16"), encoder=given)
+    networks = [v for v in vars(session).values() if isinstance(v, torch.nn.Module)]
+    assert networks == [session.encoder] and session.encoder is not given
+    assert {p.dtype for p in session.encoder.parameters()} == {torch.bfloat16}
+    assert given.input.weight.dtype == torch.float32
+    image = torch.from_numpy(rng.random((3, 32, 48), dtype=np.float32))
+    with torch.no_grad():
+        features = session.encoder(image[None], tuple(LAYER_WEIGHTS))
+        expected = gram_loss({k: gram(v[0]) for k, v in features.items()}, session.targets(1), LAYER_WEIGHTS)
+    assert session.loss(image) == pytest.approx(float(expected), rel=1e-6)
+    assert all(t.dtype == torch.float32 for t in session.targets(1).values())

@@ -52,14 +52,14 @@ def test_the_objective_adds_the_weighted_histogram_loss_of_the_new_pixels(encode
     assert term.weight == 1.0  # the fast preset's
     directions = histogram_directions(3)
     assert torch.equal(term.sorted, (directions @ session.exemplar.flatten(1)).sort(1).values)
-    with_term = Objective(layout, session.targets(1), session._working, session.compute, histogram=term)
-    without = Objective(layout, session.targets(1), session._working, session.compute)
+    with_term = Objective(layout, session.targets(1), session.encoder, session.compute, histogram=term)
+    without = Objective(layout, session.targets(1), session.encoder, session.compute)
     values = with_term.values(layout.canvas)  # (3, 48 * 48), all inside [0, 1]
     # The exemplar has as many pixels as the tile: its own sorted projections are the target.
     expected = float(((directions @ values).sort(1).values - term.sorted).pow(2).mean())
     assert float(with_term(values) - without(values)) == pytest.approx(expected, rel=1e-4)
     twice = dataclasses.replace(term, weight=2.0)
-    doubled = Objective(layout, session.targets(1), session._working, session.compute, histogram=twice)
+    doubled = Objective(layout, session.targets(1), session.encoder, session.compute, histogram=twice)
     assert float(doubled(values) - without(values)) == pytest.approx(2 * expected, rel=1e-4)
 
 
@@ -102,6 +102,6 @@ def test_the_weight_is_the_preset_s_and_checked():
 def test_no_term_where_its_weight_is_0(encoder):
     session = Session(stripes(), dataclasses.replace(TINY, histogram_weight=0.0, shift_weight=0.0), encoder=encoder)
     layout = extend_layout(session.exemplar, ExtendSpec("right")).layout
-    off = Objective(layout, session.targets(1), session._working, session.compute,
+    off = Objective(layout, session.targets(1), session.encoder, session.compute,
                     histogram=HistogramTerm(histogram_directions(3), torch.zeros(8, 10), 0.0))
     assert off.histogram is None

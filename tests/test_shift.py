@@ -65,10 +65,10 @@ def test_the_objective_adds_the_weighted_shifted_gram_loss_of_the_merged_image(e
     canvas = torch.where(known, session.exemplar.repeat(1, 1, 6), torch.rand(3, 48, 288))
     layout = Layout(canvas, known, ~known)
     term = session._shift(1)
-    with_term = Objective(layout, session.targets(1), session._working, session.compute, shift=term)
-    without = Objective(layout, session.targets(1), session._working, session.compute)
+    with_term = Objective(layout, session.targets(1), session.encoder, session.compute, shift=term)
+    without = Objective(layout, session.targets(1), session.encoder, session.compute)
     values = with_term.values(layout.canvas)
-    features = session._working(layout.canvas[None], SHIFT_LAYERS)
+    features = session.encoder(layout.canvas[None], SHIFT_LAYERS)
     expected = 0.0
     for (layer, delta), target in term.targets.items():
         stride = encoder.stride(layer)
@@ -87,7 +87,7 @@ def test_the_exemplar_s_targets_are_its_shifted_grams_and_leave_out_shifts_with_
     # A 48 px exemplar is 3x3 at pool4 (16 px cells): shifts of 4 and 8 cells have no pair there.
     assert {delta for layer, delta in targets if layer == "pool4"} == {(0, 2), (2, 0)}
     assert {delta for layer, delta in targets if layer == "pool1"} == set(SHIFTS)
-    features = session._working(session.exemplar[None], SHIFT_LAYERS)
+    features = session.encoder(session.exemplar[None], SHIFT_LAYERS)
     for (layer, delta), target in targets.items():
         valid = torch.ones(features[layer].shape[2:], dtype=torch.bool)
         assert torch.allclose(target.double(), _by_slices(features[layer], valid, delta), atol=1e-5)
@@ -98,10 +98,10 @@ def test_on_a_torus_the_pairs_wrap_around(encoder):
     canvas = session.exemplar.clone()
     known = torch.zeros(48, 48, dtype=torch.bool)
     known[:, :24] = True
-    objective = Objective(Layout(canvas, known, ~known, wrap=True), session.targets(1), session._working,
+    objective = Objective(Layout(canvas, known, ~known, wrap=True), session.targets(1), session.encoder,
                           session.compute, shift=session._shift(1))
     assert all(bool(mask.all()) for mask in objective.shift_masks.values())  # every position has its pair
-    rows = feature_rows(session._working(canvas[None], ("pool1",), True)["pool1"])
+    rows = feature_rows(session.encoder(canvas[None], ("pool1",), True)["pool1"])
     rolled = torch.ones(24, 24, dtype=torch.bool)
     assert torch.allclose(shifted_gram(rows, (24, 24), rolled, (0, 2)),
                           rows.T @ rows.view(24, 24, -1).roll(-2, 1).reshape(576, -1) / 576)
@@ -134,8 +134,8 @@ def test_the_term_pulls_the_new_tile_s_shifted_statistics_towards_the_exemplar_s
         measure = dataclasses.replace(session._shift(1), weight=1.0)
         layout = extend_layout(session.exemplar, ExtendSpec("right")).layout
         merged = Layout(result.rgb, layout.known, layout.synth)
-        plain = Objective(merged, session.targets(1), session._working, session.compute)
-        shifted = Objective(merged, session.targets(1), session._working, session.compute, shift=measure)
+        plain = Objective(merged, session.targets(1), session.encoder, session.compute)
+        shifted = Objective(merged, session.targets(1), session.encoder, session.compute, shift=measure)
         values = plain.values(result.rgb)
         return float(shifted(values) - plain(values))
     assert shifted_loss(SHIFT_WEIGHT) < 0.5 * shifted_loss(0.0)
@@ -158,8 +158,8 @@ def test_the_shift_weight_is_checked_and_the_cli_reads_auto(capsys):
 def test_a_shift_term_without_targets_adds_nothing(encoder):
     session = Session(grid_pixels(), TINY, encoder=encoder)
     layout = extend_layout(session.exemplar, ExtendSpec("right")).layout
-    empty = Objective(layout, session.targets(1), session._working, session.compute, shift=ShiftTerm({}, 1.0))
-    plain = Objective(layout, session.targets(1), session._working, session.compute)
+    empty = Objective(layout, session.targets(1), session.encoder, session.compute, shift=ShiftTerm({}, 1.0))
+    plain = Objective(layout, session.targets(1), session.encoder, session.compute)
     values = plain.values(layout.canvas)
     assert float(empty(values)) == pytest.approx(float(plain(values)), rel=1e-6)
 

@@ -219,7 +219,7 @@ def _grey(rgb: Tensor) -> np.ndarray:
 
 def swd(session: Session, rgb: Tensor, mask: Tensor) -> float:
     """Mean over SWD_LAYERS of the sliced Wasserstein distance between the features of the `mask` positions
-    of `rgb` and those of the exemplar (fp32)."""
+    of `rgb` and those of the exemplar (`Session.features`)."""
     with torch.no_grad():
         ours = session.features(rgb, SWD_LAYERS)
         theirs = session.features(session.exemplar, SWD_LAYERS)

@@ -48,8 +48,8 @@ class Extension:
     original: Box  # where the original sits, (x, y, width, height)
     tile: Box  # where the new tile sits
     synthesized: np.ndarray  # (H, W) bool: the pixels that were synthesized
-    loss: float  # eq. (2) of the merged image against the original, fp32
-    tile_loss: float  # eq. (2) of the tile alone against the original, fp32
+    loss: float  # eq. (2) of the merged image against the original (`Session.loss`)
+    tile_loss: float  # eq. (2) of the tile alone against the original
     seconds: float
     maps: tuple[np.ndarray, ...] = ()  # every map's pixels, for a material (`pixels` is the first)
 
@@ -83,11 +83,16 @@ class Session:
         self.schedule = options.schedule()
         self.compute = resolve(options.device, options.precision)
         self._encoder_given = encoder is not None  # else a cluster's workers load the weights themselves
-        self.encoder = encoder if encoder is not None else Encoder(load_weights(options.weights))
-        if min(self.texture.height, self.texture.width) < self.encoder.min_size:
-            m = self.encoder.min_size
+        encoder = encoder if encoder is not None else Encoder(load_weights(options.weights))
+        if min(self.texture.height, self.texture.width) < encoder.min_size:
+            m = encoder.min_size
             raise DeeptilingError(f"image: {self.texture.width}x{self.texture.height} is too small; the network "
                                   f"needs at least {m}x{m} pixels (pool4 must keep 2x2 positions)")
+        # The network as synthesis runs it (`Compute.working`: a bf16 copy where bf16 is used), and the only
+        # one kept: the losses reported and `evaluate` use it too. An fp32 copy for them held 42 MB through
+        # every synthesis and cost an extend about 2 evaluations (docs/benchmarks.md, "One network").
+        memory_format = torch.channels_last if self.compute.channels_last else torch.contiguous_format
+        self.encoder = self.compute.working(encoder.to(self.compute.device, memory_format=memory_format))
         if self.known is not None and not self._has_deepest_cell(self.known):
             s = self.encoder.stride("pool4")
             raise DeeptilingError(f"exemplar: too little known texture; it needs at least one fully known {s}x{s} "
@@ -107,12 +112,9 @@ class Session:
         if options.init == "period" and self.lattice is None:
             raise invalid("init", "period", "an exemplar that repeats along two directions: no period lattice "
                                             "was found in this one (use auto or seam)")
-        self._targets: dict[tuple[int, bool], dict[str, Tensor]] = {}
+        self._targets: dict[int, dict[str, Tensor]] = {}
         self._shift_targets: dict[int, dict] = {}
         self._histograms: dict[int, HistogramTerm] = {}
-        memory_format = torch.channels_last if self.compute.channels_last else torch.contiguous_format
-        self._network = self.encoder.to(self.compute.device, memory_format=memory_format)  # fp32: reported losses
-        self._working = self.compute.working(self._network)  # what synthesis runs
 
     @property
     def init(self) -> str:
@@ -125,38 +127,37 @@ class Session:
         size = (self.texture.height // scale, self.texture.width // scale)
         return downsample(self.exemplar, size), None if self.known is None else covered(self.known, size)
 
-    def targets(self, scale: int, fp32: bool = False) -> dict[str, Tensor]:
-        """The exemplar's Gram matrices at downsampling factor `scale`, computed once per scale and precision:
-        the working precision, or fp32 for the losses reported."""
-        key = (scale, fp32)
-        if key not in self._targets:
+    def targets(self, scale: int) -> dict[str, Tensor]:
+        """The exemplar's Gram matrices (fp32) at downsampling factor `scale`, computed once per scale."""
+        if scale not in self._targets:
             exemplar, known = self._exemplar_at(scale)
             image = exemplar.to(self.compute.device)[None]
             with torch.no_grad():
-                features = (self._network if fp32 else self._working)(image, tuple(LAYER_WEIGHTS))
-            self._targets[key] = {k: gram(v[0], None if known is None else self._learnable(known, k).to(v.device))
+                features = self.encoder(image, tuple(LAYER_WEIGHTS))
+            self._targets[scale] = {k: gram(v[0], None if known is None else self._learnable(known, k).to(v.device))
                                   for k, v in features.items()}
-        return self._targets[key]
+        return self._targets[scale]
 
     def features(self, image: Tensor, layers: tuple[str, ...], wrap: bool = False) -> dict[str, Tensor]:
-        """The encoder's fp32 features of `image` (3, H, W) at `layers`, each (1, C, h, w); `wrap`: a torus."""
+        """The encoder's features of `image` (3, H, W) at `layers`, each (1, C, h, w) in fp32; `wrap`: a torus."""
         with torch.no_grad():
-            return self._network(image.to(self.compute.device)[None].contiguous(), layers, wrap)
+            features = self.encoder(image.to(self.compute.device)[None].contiguous(), layers, wrap)
+        return {layer: f.float() for layer, f in features.items()}
 
     def loss(self, image: Tensor, valid: Tensor | None = None, wrap: bool = False) -> float:
-        """Eq. (2) of `image` (3, H, W) against the exemplar, in fp32, over the `valid` pixels if given;
-        `wrap`: the image is a torus."""
+        """Eq. (2) of `image` (3, H, W) against the exemplar, over the `valid` pixels if given; `wrap`: the image
+        is a torus. The network runs in the working precision, the Gram matrices and the loss in fp32."""
         if min(image.shape[1:]) < self.encoder.min_size:
             raise DeeptilingError(f"image: {image.shape[2]}x{image.shape[1]} is too small to score; the network "
                                   f"needs at least {self.encoder.min_size} pixels a side")
         grams = {}
         with torch.no_grad():  # one layer's features at a time (`Encoder.walk`)
-            for layer, f in self._network.walk(image.to(self.compute.device)[None].contiguous(),
-                                               tuple(LAYER_WEIGHTS), wrap):
+            for layer, f in self.encoder.walk(image.to(self.compute.device)[None].contiguous(),
+                                              tuple(LAYER_WEIGHTS), wrap):
                 w = None if valid is None else layer_position_weights(valid, self.encoder.stride(layer)).to(f.device)
                 grams[layer] = gram(f[0], w)
                 del f
-        return float(gram_loss(grams, self.targets(1, fp32=True), LAYER_WEIGHTS))
+        return float(gram_loss(grams, self.targets(1), LAYER_WEIGHTS))
 
     def synthesize(self, layout: Layout, extent: int, callback: Callback = ignore, seed: int | None = None,
                    closed: bool = False, tiled: bool = False) -> Tensor:
@@ -181,7 +182,7 @@ class Session:
         if tiled:
             schedule = dataclasses.replace(schedule, region_fade=REGION_FADE)
         try:
-            rgb = synthesize(layout, self.targets, self._working, self.compute, schedule, self.options, alpha,
+            rgb = synthesize(layout, self.targets, self.encoder, self.compute, schedule, self.options, alpha,
                              callback, self.options.seed if seed is None else seed, self._spectrum,
                              self._shift if self.shift_weight > 0 else None,
                              self._histogram if schedule.histogram_weight > 0 else None,
@@ -201,7 +202,7 @@ class Session:
         if scale not in self._shift_targets:
             exemplar, known = self._exemplar_at(scale)
             with torch.no_grad():
-                features = self._working(exemplar.to(self.compute.device)[None], SHIFT_LAYERS)
+                features = self.encoder(exemplar.to(self.compute.device)[None], SHIFT_LAYERS)
             valid = torch.ones(exemplar.shape[1:], dtype=torch.bool) if known is None else known
             targets = {}
             for (layer, delta), mask in shift_masks(valid, self.encoder).items():  # none for too long a shift
@@ -455,7 +456,8 @@ class Session:
                 "spec": dataclasses.asdict(spec), **inputs}
 
     def _weights_digest(self) -> str:
-        """The network's weights, so a job never resumes with other weights than it started with."""
+        """The network's weights as it runs (bf16-rounded where it runs in bf16), so a job never resumes with
+        other weights than it started with."""
         return store.digest(*(t.detach().float().cpu().numpy() for t in self.encoder.state_dict().values()))
 
     def _tiled(self, location, resume, fingerprint, tiles, prepare, box, extent, like, callback, max_tiles,
