@@ -7,7 +7,7 @@ import torch
 
 from deeptiling import hardware
 from deeptiling.config import Options
-from deeptiling.encoder import Encoder, random_weights
+from deeptiling.encoder import Encoder, Partial, random_weights
 from deeptiling.errors import DeeptilingError
 from deeptiling.hardware import Compute, resolve
 from deeptiling.session import Session
@@ -48,8 +48,9 @@ def test_the_objective_sends_the_network_channels_last_gradients(monkeypatch):
     with torch.no_grad():
         targets = {k: gram(v[0]) for k, v in working(torch.rand(1, 3, 32, 32), tuple(LAYER_WEIGHTS)).items()}
     objective = Objective(layout, targets, working, compute, region_weight=1.0)
+    assert objective.partial is not None  # the new half and what it reaches: `Encoder.around`
     seen = {}
-    forward = working.forward
+    forward = Partial.__call__
 
     def hooked(*args, **kwargs):
         out = forward(*args, **kwargs)
@@ -58,7 +59,7 @@ def test_the_objective_sends_the_network_channels_last_gradients(monkeypatch):
                 {name: g.is_contiguous(memory_format=torch.channels_last)}))
         return out
 
-    monkeypatch.setattr(working, "forward", hooked)
+    monkeypatch.setattr(Partial, "__call__", hooked)
     objective(objective.values(torch.rand(3, 32, 64)).requires_grad_(True)).backward()
     assert seen == {name: True for name in LAYER_WEIGHTS}
 

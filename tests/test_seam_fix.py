@@ -171,8 +171,9 @@ def test_the_region_term_fades_in_from_the_known_pixels():
     assert fade_in(known, 4.0, wrap=True)[0].tolist() == [0, 0, 0.25, 0.5, 0.75, 1, 1, 1, 1, 0.75, 0.5, 0.25]
 
 
-def test_the_cropped_objective_is_the_whole_canvas_objective(encoder):
-    # A 32-px strip to synthesize at the right of a 320-px canvas: only the last 124 px + the strip reach it.
+def test_the_partial_objective_is_the_whole_canvas_objective(encoder):
+    # A 32-px strip to synthesize at the right of a 320-px canvas: each layer is forwarded only where the strip
+    # reaches (`Encoder.around`), and the other positions' outer products are summed once.
     canvas, ex = torch.rand(3, 48, 320), stripes(48, 48)
     known = torch.ones(48, 320, dtype=torch.bool)
     known[:, 288:] = False
@@ -181,7 +182,9 @@ def test_the_cropped_objective_is_the_whole_canvas_objective(encoder):
     layout = Layout(canvas, known, synth)
     s = Session(ex, TINY, encoder=encoder)
     objective = Objective(layout, s.targets(1), encoder, s.compute, region_weight=0.5, region_fade=REGION_FADE)
-    assert objective.crop == (0, 48, 160, 320) and objective.constant_count["pool4"] > 0
+    # the strip and the pixels mirrored from it (rows 40-47); one column more at relu1_1, 54 px more at pool4
+    assert objective.box == (0, 48, 288, 320) and objective.partial.boxes["relu1_1"] == (0, 48, 287, 320)
+    assert objective.partial.boxes["pool4"] == (0, 3, 14, 20) and objective.constant_count["pool4"] > 0
     start = torch.rand(3, 48, 320)
     free = objective.values(start).requires_grad_(True)
     loss = objective(free)

@@ -78,7 +78,7 @@ def test_the_objective_adds_the_weighted_shifted_gram_loss_of_the_merged_image(e
         difference = _by_slices(features[layer], valid, delta) - target.double()
         expected += 0.2 / shares / (4 * n**2) * float(difference.pow(2).sum())
     assert float(with_term(values) - without(values)) == pytest.approx(2.0 * expected, rel=1e-4)
-    assert without.crop[2] > 0 and with_term.crop == (0, 48, 0, 288)  # its pairs reach across the crop: none
+    assert without.partial is not None and with_term.partial is None  # its pairs reach across the boxes: none
 
 
 def test_the_exemplar_s_targets_are_its_shifted_grams_and_leave_out_shifts_with_no_pair(encoder):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -107,25 +108,151 @@ class Encoder(nn.Module):
         a caller that reduces each to a Gram matrix and lets it go never holds two layers' features. (An fp32
         loss of a 256x512 merged image held relu1_1's 34 MB through the rest of the network: the peak memory
         of an extend.)"""
-        unknown = set(layers) - set(self.names)
-        if unknown:
-            raise ValueError(f"unknown layers {sorted(unknown)}; known: {', '.join(self.names)}")
-        n, channels, height, width = image.shape
-        if channels % 3:
-            raise ValueError(f"expected 3 channels per map, got {channels}")
-        last = max(self.names.index(name) for name in layers)
-        x = self.input(image.reshape(n * channels // 3, 3, height, width).to(self.input.weight.dtype))
-        for name in self.names[: last + 1]:
+        n = image.shape[0]
+        x = self._maps(image)
+        for name in self._upto(layers):
             if name.startswith("conv"):
                 # two steps, so that without autograd the unpadded input is gone before the output is made
                 x = F.pad(x, (1, 1, 1, 1), mode="circular" if wrap else self.pad_mode)
-                x = self.convs[name](x)
-            elif name.startswith("relu"):
-                x = F.relu(x)
-            else:
-                x = F.avg_pool2d(x, 2)
+            x = self.layer(name, x)
             if name in layers:
-                yield name, x if channels == 3 else x.reshape(n, -1, *x.shape[2:])
+                yield name, _joined(x, n)
+
+    def _upto(self, layers: tuple[str, ...]) -> tuple[str, ...]:
+        """The layers to run, in forward order, for the features at `layers`."""
+        unknown = set(layers) - set(self.names)
+        if unknown:
+            raise ValueError(f"unknown layers {sorted(unknown)}; known: {', '.join(self.names)}")
+        return self.names[: max(self.names.index(name) for name in layers) + 1]
+
+    def _maps(self, image: Tensor) -> Tensor:
+        """(N, 3K, H, W) images as N * K RGB images through the input transform."""
+        n, channels, height, width = image.shape
+        if channels % 3:
+            raise ValueError(f"expected 3 channels per map, got {channels}")
+        return self.input(image.reshape(n * channels // 3, 3, height, width).to(self.input.weight.dtype))
+
+    def layer(self, name: str, x: Tensor) -> Tensor:
+        """One layer on its input `x`: a convolution's already padded by one pixel on each side."""
+        if name.startswith("conv"):
+            return self.convs[name](x)
+        return F.relu(x) if name.startswith("relu") else F.avg_pool2d(x, 2)
+
+    def around(self, image: Tensor, box: Box, layers: tuple[str, ...]) -> tuple[Partial, dict[str, Tensor]]:
+        """One forward of `image` (N, 3K, H, W), without autograd: its features at `layers`, and a `Partial`
+        that recomputes them wherever the pixels of `box` reach, for images that differ from it only there."""
+        names = self._upto(layers)
+        n, height, width = image.shape[0], image.shape[2], image.shape[3]
+        boxes = reach_boxes(names, box, (height, width))
+        borders, features = {}, {}
+        with torch.no_grad():
+            x, inner = self._maps(image), box
+            for name in names:
+                if not name.startswith("relu"):
+                    borders[name] = _border(name, x, boxes[name], inner)
+                if name.startswith("conv"):
+                    x = F.pad(x, (1, 1, 1, 1), mode=self.pad_mode)
+                x, inner = self.layer(name, x), boxes[name]
+                if name in layers:
+                    features[name] = _joined(x, n)
+        return Partial(self, names, layers, boxes, borders), features
+
+
+# (y0, y1, x0, x1): rows y0 to y1 and columns x0 to x1 (ends excluded) of a layer's grid.
+Box = tuple[int, int, int, int]
+
+
+def _joined(x: Tensor, n: int) -> Tensor:
+    """The features of N * K map images (`Encoder._maps`) as N images of K maps' features, map by map."""
+    return x if x.shape[0] == n else x.reshape(n, -1, *x.shape[2:])
+
+
+def reach_boxes(names: tuple[str, ...], box: Box, size: tuple[int, int]) -> dict[str, Box]:
+    """Per layer (`names` in forward order), a box of its positions that holds every one whose receptive field
+    reaches a pixel of `box` in an image of `size` (H, W): a convolution's grows by one position on each side,
+    a 2x2 pooling's holds each cell that meets it; each clipped to its layer's grid."""
+    (y0, y1, x0, x1), (height, width) = box, size
+    boxes = {}
+    for name in names:
+        if name.startswith("conv"):
+            y0, y1, x0, x1 = max(y0 - 1, 0), min(y1 + 1, height), max(x0 - 1, 0), min(x1 + 1, width)
+        elif name.startswith("pool"):
+            height, width = height // 2, width // 2
+            y0, y1, x0, x1 = y0 // 2, min(-(-y1 // 2), height), x0 // 2, min(-(-x1 // 2), width)
+        boxes[name] = (y0, y1, x0, x1)
+    return boxes
+
+
+class _Border(NamedTuple):
+    """What a convolution or pooling of a `Partial` reads around the positions computed before it: `keep`, the
+    part of them it reads (y0, y1, x0, x1 relative to them); the slabs of the whole image's input above and
+    below that (as wide as the read box) and left and right of it; `pad`, F.pad's (left, right, top, bottom)
+    where the read box meets the image's edge (a convolution's)."""
+
+    keep: Box
+    above: Tensor
+    below: Tensor
+    left: Tensor
+    right: Tensor
+    pad: tuple[int, int, int, int]
+
+
+def _border(name: str, x: Tensor, out: Box, inner: Box) -> _Border:
+    """The `_Border` of layer `name`, whose input is `x` (the whole image's) and whose positions `out` are
+    computed from that input's positions `inner` and the slabs around them."""
+    height, width = x.shape[2:]
+    oy0, oy1, ox0, ox1 = out
+    if name.startswith("pool"):  # the 2x2 cells of its positions
+        y0, y1, x0, x1 = 2 * oy0, 2 * oy1, 2 * ox0, 2 * ox1
+        pad = (0, 0, 0, 0)
+    else:  # one more position each side, or padding where that is past the edge
+        y0, y1, x0, x1 = max(oy0 - 1, 0), min(oy1 + 1, height), max(ox0 - 1, 0), min(ox1 + 1, width)
+        pad = (1 - (ox0 - x0), 1 - (x1 - ox1), 1 - (oy0 - y0), 1 - (y1 - oy1))
+    iy0, iy1, ix0, ix1 = max(inner[0], y0), min(inner[1], y1), max(inner[2], x0), min(inner[3], x1)
+    layout = torch.channels_last if x.is_contiguous(memory_format=torch.channels_last) else torch.contiguous_format
+    parts = (x[:, :, y0:iy0, x0:x1], x[:, :, iy1:y1, x0:x1], x[:, :, iy0:iy1, x0:ix0], x[:, :, iy0:iy1, ix1:x1])
+    keep = (iy0 - inner[0], iy1 - inner[0], ix0 - inner[2], ix1 - inner[2])
+    return _Border(keep, *(part.clone(memory_format=layout) for part in parts), pad)
+
+
+def _surround(x: Tensor, border: _Border) -> Tensor:
+    """The box a layer reads: the part `border.keep` of `x` with the slabs around it put back."""
+    y0, y1, x0, x1 = border.keep
+    x = x[:, :, y0:y1, x0:x1]
+    row = [t for t in (border.left, x, border.right) if t.shape[3]]
+    x = torch.cat(row, 3) if len(row) > 1 else x
+    column = [t for t in (border.above, x, border.below) if t.shape[2]]
+    return torch.cat(column, 2) if len(column) > 1 else x
+
+
+class Partial:
+    """The network for images that differ from one only inside a box of pixels: each call computes every
+    layer at the positions whose receptive field reaches the box (`reach_boxes`) and no others; what a
+    convolution or a pooling reads beyond them comes from that one image (`Encoder.around`), kept as the thin
+    slabs around each box. The features at the boxes are those of the whole image's forward, up to rounding
+    (the convolutions may sum in another order on a smaller input), and so is their gradient.
+
+    An extend's new half changes relu1_1 over 257 of its 512 columns and pool4 over 20 of its 32 (the halo of
+    VGG19 to pool4 is 54 px); the receptive-field crop it replaces forwarded 384 columns at every layer
+    (docs/benchmarks.md, "The partial forward")."""
+
+    def __init__(self, encoder: Encoder, names: tuple[str, ...], layers: tuple[str, ...], boxes: dict[str, Box],
+                 borders: dict[str, _Border]):
+        self.encoder, self.names, self.layers, self.boxes, self.borders = encoder, names, layers, boxes, borders
+
+    def __call__(self, pixels: Tensor) -> dict[str, Tensor]:
+        """The features at `layers`, each over its box, of the image with `pixels` (N, 3K, h, w) in the box."""
+        n, encoder, features = pixels.shape[0], self.encoder, {}
+        x = encoder._maps(pixels)
+        for name in self.names:
+            if name in self.borders:
+                x = _surround(x, self.borders[name])
+            if name.startswith("conv"):
+                x = F.pad(x, self.borders[name].pad, mode=encoder.pad_mode)
+            x = encoder.layer(name, x)
+            if name in self.layers:
+                features[name] = _joined(x, n)
+        return features
 
 
 def random_weights(widths: tuple[int, ...] = (4, 8, 8, 8), seed: int = 0,

@@ -211,22 +211,18 @@ class Objective:
             source, _ = mirror_source(layout.valid, layout.wrap)
             self.outside = ((~layout.valid).to(device), source.to(device))
             moving = layout.synth | layout.synth.flatten()[source].view_as(layout.synth)
-        # Only the crop that the synthesized pixels reach is forwarded (exact: see `receptive_crop`); the
-        # positions whose receptive field holds no synthesized pixel never change, so their outer products are
-        # summed once (`constant`). The rest, as one index tensor into the crop's feature rows (`positions`, see
-        # `gram_of_parts`): the cells wholly synthesized, those of them the region term fades in, and the other
-        # cells wholly valid.
-        deepest = max(LAYER_WEIGHTS, key=encoder.names.index)
-        # On a torus every position may see a synthesized pixel through the wrap: no crop. Nor with the shifted
-        # term, whose pairs reach across the crop's edge.
-        whole = layout.wrap or shift is not None
-        self.crop = (0, layout.size[0], 0, layout.size[1]) if whole else receptive_crop(
-            moving, encoder.stride(deepest) + 2 * encoder.halo(deepest), encoder.stride(deepest))
-        y0, y1, x0, x1 = self.crop
-        static = None
-        if (y1 - y0, x1 - x0) != layout.size:
-            with torch.no_grad():
-                static = encoder(self._prepared(self.image(self.values(self.canvas))), tuple(LAYER_WEIGHTS))
+        # Only the positions that the synthesized pixels reach are forwarded at each layer (exact: see
+        # `Encoder.around`); those whose receptive field holds no synthesized pixel never change, so their outer
+        # products are summed once (`constant`). The rest, as one index tensor into each layer's box of feature
+        # rows (`positions`, see `gram_of_parts`): the cells wholly synthesized, those of them the region term
+        # fades in, and the other cells wholly valid. On a torus every position may see a synthesized pixel
+        # through the wrap, and the shifted term's pairs reach across the boxes' edges: the whole canvas.
+        self.partial, static, self.box = None, None, (0, layout.size[0], 0, layout.size[1])
+        ys, xs = moving.any(1).nonzero()[:, 0], moving.any(0).nonzero()[:, 0]
+        if not (layout.wrap or shift is not None or len(ys) == 0):
+            self.box = (int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1)
+            self.partial, static = encoder.around(self._prepared(self.image(self.values(self.canvas))), self.box,
+                                                  tuple(LAYER_WEIGHTS))
         # Departure (seam line): with `region_fade` the region term's positions fade in over that many pixels
         # from the known ones (`Schedule.region_fade`); 0 is a hard edge at the seam.
         fade = (fade_in(layout.known, region_fade, layout.wrap) if region_fade > 0 and region_weight > 0
@@ -242,7 +238,10 @@ class Objective:
             if static is not None and self.constant_count[layer]:
                 rows = at_least_fp32(feature_rows(static[layer])[fixed.to(device)])
                 self.constant[layer] = rows.T @ rows
-            cells = (slice(y0 // stride, y1 // stride), slice(x0 // stride, x1 // stride))
+            y0, y1, x0, x1 = (0, valid.shape[0], 0, valid.shape[1]) if static is None else self.partial.boxes[layer]
+            cells = (slice(y0, y1), slice(x0, x1))
+            assert not changing[:y0].any() and not changing[y1:].any() and not changing[:, :x0].any() and \
+                not changing[:, x1:].any(), "a changing position outside its layer's box"
             weights = F.avg_pool2d(fade[None, None], stride)[0, 0][cells].flatten()
             cells_in = region[cells].flatten()
             full = cells_in & (weights > 1 - 1e-6)
@@ -309,9 +308,12 @@ class Objective:
         return x.contiguous(memory_format=torch.channels_last) if self.compute.channels_last else x
 
     def __call__(self, free: Tensor) -> Tensor:
-        y0, y1, x0, x1 = self.crop
         image = self.image(free)
-        features = self.encoder(self._prepared(image[:, y0:y1, x0:x1]), tuple(LAYER_WEIGHTS), self.layout.wrap)
+        if self.partial is None:
+            features = self.encoder(self._prepared(image), tuple(LAYER_WEIGHTS), self.layout.wrap)
+        else:
+            y0, y1, x0, x1 = self.box
+            features = self.partial(self._prepared(image[:, y0:y1, x0:x1]))
         grams, region, rows = {}, {}, {}
         for layer in LAYER_WEIGHTS:
             rows[layer] = feature_rows(features[layer])
@@ -336,22 +338,6 @@ class Objective:
             directions, target, weight = self.histogram
             loss = loss + weight * histogram_loss(free.clamp(0, 1), directions, target)
         return loss + self.range_penalty(free)
-
-
-def receptive_crop(synth: Tensor, reach: int, cell: int) -> tuple[int, int, int, int]:
-    """(y0, y1, x0, x1): the box of `synth` (H, W) grown by `reach` pixels and clipped to the canvas, its start
-    on the deepest layer's `cell` grid, so the crop's positions are the canvas's.
-
-    With `reach` = a deepest position's receptive field width (cell + 2 halo), every position whose receptive
-    field holds a synthesized pixel has its whole receptive field inside the crop, away from the crop's own
-    padding: its features, and so the loss and its gradient, are those of the whole canvas.
-    """
-    rows, cols = synth.any(1).nonzero()[:, 0], synth.any(0).nonzero()[:, 0]
-    height, width = synth.shape
-    if len(rows) == 0:
-        return 0, height, 0, width
-    y0, x0 = max(0, int(rows[0]) - reach) // cell * cell, max(0, int(cols[0]) - reach) // cell * cell
-    return y0, min(height, int(rows[-1]) + 1 + reach), x0, min(width, int(cols[-1]) + 1 + reach)
 
 
 def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator,
