@@ -81,10 +81,10 @@ class Schedule:
 PRESETS = {
     # Coarse-to-fine L-BFGS; the targets are recomputed at each scale. Reaches the paper's loss far sooner.
     "fast": Schedule(),
-    # Previews: the same recipe with fewer iterations, at about a third of fast's cost (docs/benchmarks.md, "The
-    # partial forward"). Its new pixels are speckled and mottled where fast's are clean, as 60, 20, 8 (0.44x)
-    # were too; more coarse iterations for fewer fine ones (80, 12, 4; 100, 10, 3) did not remove it.
-    "draft": Schedule(iterations=(40, 12, 4)),
+    # Previews: the same recipe with fewer iterations, at about half fast's cost, speckled and mottled where
+    # fast is clean. 40, 12, 4 costs a third of fast but its Gram loss is 7x this one's: the full-resolution
+    # iterations are what a preview cannot drop (docs/benchmarks.md, "The partial forward").
+    "draft": Schedule(iterations=(60, 20, 8)),
     # As published: Adam, lr 5e-4, 100 000 iterations at full resolution.
     "paper": Schedule("adam", 5e-4, (1,), (100_000,), region_weight=0.0, histogram_weight=0.0, shift_weight=0.0,
                       seam_correction=False, period_init=False),
