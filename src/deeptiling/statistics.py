@@ -87,22 +87,6 @@ def gram_of_parts(rows: Tensor, positions: Tensor, ends: tuple[int, int], fading
     return whole, own / (ends[0] + fading_weights.sum()).clamp_min(1e-12)
 
 
-def window_target(target: Tensor, constant: Tensor | None, changing: int, fixed: int) -> Tensor:
-    """The merged image's Gram target when `fixed` of its positions cannot change (their outer products sum to
-    `constant`, None for none): its Gram with the other `changing` positions at the exemplar's, `target`:
-    (constant + changing * target) / (changing + fixed), as `gram_of_parts` divides.
-
-    Departure: eq. (2) asks the merged image's Gram to be the exemplar's. Where the known part of the window is
-    not the whole exemplar (a grown tile's strip of context, a fill's surroundings) its statistics are not the
-    exemplar's either, and the new pixels made up the difference: in a grown tile of embark_2 the first new
-    column went to an extreme colour at the coarsest stage (G 0.45 -> 1.0), a magenta band once the seam was
-    corrected (docs/benchmarks.md, "The window's target"). In an extend the known part is the exemplar, and
-    the two targets are close."""
-    if constant is None:
-        return target
-    return (constant + changing * target) / (changing + fixed)
-
-
 def shift_mask(valid: Tensor, shift: tuple[int, int], wrap: bool = False) -> Tensor:
     """The positions p of a layer's grid `valid` (h, w) bool whose pair (p, p + `shift`) is wholly valid; on a
     torus (`wrap`) the shift wraps around the edges, else pairs reaching past an edge are left out."""
