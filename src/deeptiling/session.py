@@ -90,7 +90,8 @@ class Session:
                                   f"needs at least {m}x{m} pixels (pool4 must keep 2x2 positions)")
         # The network as synthesis runs it (`Compute.working`: a bf16 copy where bf16 is used), and the only
         # one kept: the losses reported and `evaluate` use it too. An fp32 copy for them held 42 MB through
-        # every synthesis and cost an extend about 2 evaluations (docs/benchmarks.md, "One network").
+        # every synthesis and cost an extend about 2 evaluations (docs/benchmarks.md, "The partial forward
+        # and one network").
         memory_format = torch.channels_last if self.compute.channels_last else torch.contiguous_format
         self.encoder = self.compute.working(encoder.to(self.compute.device, memory_format=memory_format))
         if self.known is not None and not self._has_deepest_cell(self.known):
