@@ -13,7 +13,8 @@ from deeptiling.layouts import extend_layout
 from deeptiling.metrics import Seam, seam_score
 from deeptiling.poisson import seam_correction
 from deeptiling.initialization import mirror_source
-from deeptiling.statistics import fade_in, known_distance, gram, gram_loss, layer_position_weights
+from deeptiling.statistics import (fade_in, known_distance, gram, gram_loss, layer_position_weights, reached,
+                                   window_target)
 from deeptiling.synthesis import (LAYER_WEIGHTS, RANGE_PENALTY, REGION_FADE, Layout, Objective,
                                   upsample_synthesized)
 from test_metrics import smooth_field
@@ -181,7 +182,10 @@ def test_the_partial_objective_is_the_whole_canvas_objective(encoder):
     synth[40:] = False  # and a few pixels neither known nor synthesized
     layout = Layout(canvas, known, synth)
     s = Session(ex, TINY, encoder=encoder)
-    objective = Objective(layout, s.targets(1), encoder, s.compute, region_weight=0.5, region_fade=REGION_FADE)
+    objective = Objective(layout, s.targets(1), encoder, s.compute, region_weight=0.5, region_fade=REGION_FADE,
+                          window=True)
+    plain = Objective(layout, s.targets(1), encoder, s.compute, region_weight=0.5, region_fade=REGION_FADE)
+    assert plain.merged_targets == s.targets(1)  # outside grow and fill windows: eq. (2)'s targets
     # the strip and the pixels mirrored from it (rows 40-47); one column more at relu1_1, 54 px more at pool4
     assert objective.box == (0, 48, 288, 320) and objective.partial.boxes["relu1_1"] == (0, 48, 287, 320)
     assert objective.partial.boxes["pool4"] == (0, 3, 14, 20) and objective.constant_count["pool4"] > 0
@@ -198,11 +202,31 @@ def test_the_partial_objective_is_the_whole_canvas_objective(encoder):
     features = encoder(image[None], tuple(LAYER_WEIGHTS))
     merged = {k: gram(v[0], layer_position_weights(layout.valid, encoder.stride(k))) for k, v in features.items()}
     region = {k: gram(v[0], region_weights(layout, encoder.stride(k), REGION_FADE)) for k, v in features.items()}
-    expected = (gram_loss(merged, s.targets(1), LAYER_WEIGHTS) + 0.5 * gram_loss(region, s.targets(1), LAYER_WEIGHTS)
+    # The merged term's target in a window: the valid cells that no new pixel reaches as they are, the others
+    # at the exemplar's statistics (`window_target`).
+    moving = layout.synth | layout.synth.flatten()[source].view_as(layout.synth)
+    window = {}
+    for k, v in features.items():
+        stride = encoder.stride(k)
+        valid = layer_position_weights(layout.valid, stride) > 0
+        changing = reached(moving, encoder.halo(k), stride) & valid
+        rows = v[0].detach().flatten(1)[:, (valid & ~changing).flatten()]
+        n, c = int(changing.sum()), rows.shape[1]
+        window[k] = (rows @ rows.T + n * s.targets(1)[k]) / (n + c)
+    assert all(not torch.allclose(window[k], s.targets(1)[k]) for k in LAYER_WEIGHTS)
+    expected = (gram_loss(merged, window, LAYER_WEIGHTS) + 0.5 * gram_loss(region, s.targets(1), LAYER_WEIGHTS)
                 + objective.range_penalty(reference[:, layout.synth]))
     expected.backward()
     assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
     assert torch.allclose(free.grad, reference.grad[:, layout.synth], rtol=1e-4, atol=1e-9)
+
+
+def test_the_window_target_is_the_merged_gram_with_the_changing_positions_at_the_exemplar_s():
+    target, fixed = torch.tensor([[2.0, 1.0], [1.0, 4.0]]), torch.tensor([[1.0, 0.0], [3.0, 2.0]])
+    constant = fixed.T @ fixed  # two positions that cannot change: [[10, 6], [6, 4]]
+    # three changing positions with the target's statistics: (constant + 3 target) / 5
+    assert torch.equal(window_target(target, constant, 3, 2), torch.tensor([[16.0, 9.0], [9.0, 16.0]]) / 5)
+    assert window_target(target, None, 3, 0) is target  # no fixed positions: the exemplar's, as in eq. (2)
 
 
 def test_pixels_neither_known_nor_synthesized_mirror_the_new_ones(encoder):

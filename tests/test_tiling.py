@@ -353,3 +353,20 @@ def test_grow_and_fill_windows_fade_the_region_term_in_and_extend_does_not(encod
     seen.clear()
     Session(image, TINY, encoder=encoder).extend(ExtendSpec())
     assert seen == [0.0]
+
+
+def test_grow_and_fill_windows_take_the_window_s_target_and_extend_and_wang_do_not(encoder, monkeypatch):
+    from deeptiling import ExtendSpec, from_array
+    from deeptiling.config import WangSpec
+
+    seen = record_schedules(monkeypatch, "window_target")
+    image = stripes(32, 32)
+    Session(image, TINY, encoder=encoder).grow(GrowSpec((64, 32)))
+    missing = np.zeros((32, 32), bool)
+    missing[8:24, 8:24] = True
+    Session(image, TINY, encoder=encoder).fill(from_array(image), missing)
+    assert seen and set(seen) == {True}
+    seen.clear()
+    Session(image, TINY, encoder=encoder).extend(ExtendSpec())
+    Session(stripes(64, 64), TINY, encoder=encoder).wang(WangSpec(colors=2))  # closed: its interiors keep eq. (2)
+    assert len(seen) > 1 and set(seen) == {False}

@@ -53,6 +53,8 @@ class Schedule:
     iterations: tuple[int, ...] = option((120, 80, 32), "optimizer iterations of each stage")
     region_weight: float = option(1.0, "weight of matching the new pixels' own statistics (0: the paper's)")
     region_fade: float = option(0.0, "pixels over which that term fades in from the known pixels (0: a hard edge)")
+    window_target: bool = option(False, "the merged term's target is the window's (`statistics.window_target`: "
+                                        "grow and fill windows) instead of the exemplar's Gram matrices (eq. 2)")
     histogram_weight: float = option(1.0, "weight of matching the new pixels' colour histogram (0: the paper's)")
     shift_weight: float = option(10.0, "weight of the shifted Gram matrices for a regular exemplar, times how "
                                        "regular it is (0: the paper's)")

@@ -167,7 +167,8 @@ class Session:
         of the window and surrounded by known ones (a tileable band, a Wang tile's interior); the region term
         is then off unless --region-weight sets it, and init auto is the seam init (the period init copied
         the same known edges into every Wang interior: the set's tiles came out alike). `tiled`: the window of
-        a grow or fill tile, where the region term fades in from the known pixels (`synthesis.REGION_FADE`).
+        a grow or fill tile, where the region term fades in from the known pixels (`synthesis.REGION_FADE`) and,
+        unless `closed` (a Wang interior), the merged term's target is the window's (`statistics.window_target`).
 
         Departure, measured: in such layouts the region term makes the new pixels beside the known ones an
         outlier line (a Wang interior of embark_1: neighbouring-column steps of 11.2 two pixels inside the
@@ -181,7 +182,7 @@ class Session:
         if closed and self.options.region_weight is None:
             schedule = dataclasses.replace(schedule, region_weight=0.0)
         if tiled:
-            schedule = dataclasses.replace(schedule, region_fade=REGION_FADE)
+            schedule = dataclasses.replace(schedule, region_fade=REGION_FADE, window_target=not closed)
         try:
             rgb = synthesize(layout, self.targets, self.encoder, self.compute, schedule, self.options, alpha,
                              callback, self.options.seed if seed is None else seed, self._spectrum,

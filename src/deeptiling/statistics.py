@@ -87,6 +87,23 @@ def gram_of_parts(rows: Tensor, positions: Tensor, ends: tuple[int, int], fading
     return whole, own / (ends[0] + fading_weights.sum()).clamp_min(1e-12)
 
 
+def window_target(target: Tensor, constant: Tensor | None, changing: int, fixed: int) -> Tensor:
+    """The merged image's Gram target when `fixed` of its positions cannot change (their outer products sum to
+    `constant`, None for none): its Gram with the other `changing` positions at the exemplar's, `target`:
+    (constant + changing * target) / (changing + fixed), as `gram_of_parts` divides.
+
+    Departure (grow and fill windows, `Schedule.window_target`): eq. (2) asks the merged image's Gram to be the
+    exemplar's. A window's known part is a strip of context whose own statistics are not the exemplar's, and
+    the new pixels made up the difference: in a grown tile of embark_2 the first new column went to an extreme
+    colour at the coarsest stage (G 0.45 -> 1.0), a magenta band once the seam was corrected. Measured on
+    512x512 grows (docs/benchmarks.md, "The window's target"): tile-border band seams 2.6-2.9 -> 0.9-1.1 on
+    embark_1, up to 16.8 -> 2.8 on embark_2, gram 5-6x lower. Not in extend, where the known part is the
+    exemplar: there it raised the median gram 1.8x."""
+    if constant is None:
+        return target
+    return (constant + changing * target) / (changing + fixed)
+
+
 def shift_mask(valid: Tensor, shift: tuple[int, int], wrap: bool = False) -> Tensor:
     """The positions p of a layer's grid `valid` (h, w) bool whose pair (p, p + `shift`) is wholly valid; on a
     torus (`wrap`) the shift wraps around the edges, else pairs reaching past an edge are left out."""

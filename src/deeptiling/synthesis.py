@@ -21,7 +21,8 @@ from .initialization import mirror_source, noise_init, period_init, seam_init
 from .poisson import SEAM_WIDTH, seam_correction
 from .spectrum import MIN_PERIOD, spectrum_loss, spectrum_view
 from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, at_least_fp32, fade_in, feature_rows, gram_loss, gram_of_parts,
-                         histogram_loss, layer_position_weights, quantiles, reached, shift_mask, shifted_gram)
+                         histogram_loss, layer_position_weights, quantiles, reached, shift_mask, shifted_gram,
+                         window_target)
 
 LAYER_WEIGHTS = dict(zip(PAPER_LAYERS, PAPER_WEIGHTS))
 LBFGS_HISTORY = 50
@@ -186,7 +187,7 @@ class Objective:
     def __init__(self, layout: Layout, targets: dict[str, Tensor], encoder: Encoder, compute: Compute,
                  region_weight: float = 0.0, spectrum: SpectrumTerm | None = None,
                  region_fade: float = 0.0, shift: ShiftTerm | None = None,
-                 histogram: HistogramTerm | None = None):
+                 histogram: HistogramTerm | None = None, window: bool = False):
         self.layout = layout
         self.region_weight = region_weight
         # Departure (regular textures): Liu et al.'s spectrum term on the new tile, weighted by how regular
@@ -215,19 +216,27 @@ class Objective:
         # `Encoder.around`); those whose receptive field holds no synthesized pixel never change, so their outer
         # products are summed once (`constant`). The rest, as one index tensor into each layer's box of feature
         # rows (`positions`, see `gram_of_parts`): the cells wholly synthesized, those of them the region term
-        # fades in, and the other cells wholly valid. On a torus every position may see a synthesized pixel
-        # through the wrap, and the shifted term's pairs reach across the boxes' edges: the whole canvas.
+        # fades in, and the other cells wholly valid. The shifted term's pairs reach across the boxes' edges:
+        # with it the whole canvas is forwarded, every valid position counted as changing outside a window. On
+        # a torus every position may see a synthesized pixel through the wrap: none is fixed.
         self.partial, static, self.box = None, None, (0, layout.size[0], 0, layout.size[1])
         ys, xs = moving.any(1).nonzero()[:, 0], moving.any(0).nonzero()[:, 0]
-        if not (layout.wrap or shift is not None or len(ys) == 0):
-            self.box = (int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1)
-            self.partial, static = encoder.around(self._prepared(self.image(self.values(self.canvas))), self.box,
-                                                  tuple(LAYER_WEIGHTS))
+        if not layout.wrap and len(ys):
+            start = self._prepared(self.image(self.values(self.canvas)))
+            if shift is None:
+                self.box = (int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1)
+                self.partial, static = encoder.around(start, self.box, tuple(LAYER_WEIGHTS))
+            elif window:  # `window_target` needs the sums of the fixed positions
+                with torch.no_grad():
+                    static = encoder(start, tuple(LAYER_WEIGHTS))
         # Departure (seam line): with `region_fade` the region term's positions fade in over that many pixels
         # from the known ones (`Schedule.region_fade`); 0 is a hard edge at the seam.
         fade = (fade_in(layout.known, region_fade, layout.wrap) if region_fade > 0 and region_weight > 0
                 else torch.ones(layout.size))
         self.positions, self.ends, self.fading_weights, self.constant, self.constant_count = {}, {}, {}, {}, {}
+        # The merged term's targets: with `window` (a grow or fill window) `window_target`'s, else the exemplar's
+        # (eq. 2), as the region term's always are.
+        self.merged_targets = {}
         for layer in LAYER_WEIGHTS:
             stride = encoder.stride(layer)
             valid = layer_position_weights(layout.valid, stride) > 0
@@ -238,7 +247,8 @@ class Objective:
             if static is not None and self.constant_count[layer]:
                 rows = at_least_fp32(feature_rows(static[layer])[fixed.to(device)])
                 self.constant[layer] = rows.T @ rows
-            y0, y1, x0, x1 = (0, valid.shape[0], 0, valid.shape[1]) if static is None else self.partial.boxes[layer]
+            y0, y1, x0, x1 = (0, valid.shape[0], 0, valid.shape[1]) if self.partial is None else \
+                self.partial.boxes[layer]
             cells = (slice(y0, y1), slice(x0, x1))
             assert not changing[:y0].any() and not changing[y1:].any() and not changing[:, :x0].any() and \
                 not changing[:, x1:].any(), "a changing position outside its layer's box"
@@ -249,6 +259,9 @@ class Objective:
             self.positions[layer] = torch.cat([part.nonzero()[:, 0] for part in (full, fading, rest)]).to(device)
             self.ends[layer] = (int(full.sum()), int(full.sum() + fading.sum()))
             self.fading_weights[layer] = weights[fading].to(device)
+            self.merged_targets[layer] = window_target(targets[layer], self.constant.get(layer),
+                                                       len(self.positions[layer]), self.constant_count[layer]) \
+                if window else targets[layer]
         # Departure: the paper matches the merged image's statistics only. Where the new pixels are a small
         # part of the window (fills, grown tiles with context on several sides) that term barely sees them,
         # so a second term matches the statistics of the synthesized positions alone, at the layers where
@@ -322,7 +335,7 @@ class Objective:
             grams[layer], region[layer] = gram_of_parts(
                 rows[layer], self.positions[layer], self.ends[layer], self.fading_weights[layer],
                 self.constant.get(layer), self.constant_count[layer])
-        loss = gram_loss(grams, self.targets, LAYER_WEIGHTS)
+        loss = gram_loss(grams, self.merged_targets, LAYER_WEIGHTS)
         if self.region_layers:
             loss = loss + self.region_weight * gram_loss(
                 region, self.targets, {layer: LAYER_WEIGHTS[layer] for layer in self.region_layers})
@@ -391,7 +404,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight,
                               None if spectrum_at is None else spectrum_at(stage, scale), schedule.region_fade,
                               None if shift_at is None or index else shift_at(scale),  # see SHIFT_LAYERS
-                              None if histogram_at is None else histogram_at(scale))
+                              None if histogram_at is None else histogram_at(scale), schedule.window_target)
         values = objective.values(free.to(compute.device))
         if deadline is None or time.perf_counter() < deadline:
             values = _optimize(objective, values, schedule, iterations,
