@@ -97,8 +97,8 @@ def window_target(target: Tensor, constant: Tensor | None, changing: int, fixed:
     the new pixels made up the difference: in a grown tile of embark_2 the first new column went to an extreme
     colour at the coarsest stage (G 0.45 -> 1.0), a magenta band once the seam was corrected. Measured on
     512x512 grows (docs/benchmarks.md, "The window's target"): tile-border band seams 2.6-2.9 -> 0.9-1.1 on
-    embark_1, up to 16.8 -> 2.8 on embark_2, gram 5-6x lower. Not in extend, where the known part is the
-    exemplar: there it raised the median gram 1.8x."""
+    embark_1, up to 16.8 -> 2.8 on embark_2, gram 6.5x lower on both. Not in extend, where the known part is
+    the exemplar: there it raised the median gram 1.8x."""
     if constant is None:
         return target
     return (constant + changing * target) / (changing + fixed)
