@@ -11,7 +11,7 @@ from deeptiling import DeeptilingError, ExtendSpec, Options, Session
 from deeptiling.layouts import extend_layout
 from deeptiling.statistics import feature_rows, gram, shift_mask, shifted_gram
 from deeptiling.config import PRESETS
-from deeptiling.synthesis import SHIFT_LAYERS, SHIFTS, Layout, Objective, ShiftTerm
+from deeptiling.synthesis import LAYER_WEIGHTS, SHIFT_LAYERS, SHIFTS, Layout, Objective, ShiftTerm
 
 SHIFT_WEIGHT = PRESETS["fast"].shift_weight
 from test_spectrum import grid_pixels
@@ -178,3 +178,21 @@ def test_the_term_runs_at_the_coarsest_stage_only(encoder, monkeypatch):
     monkeypatch.setattr(Objective, "__init__", spy)
     session.extend(ExtendSpec("right"))
     assert asked == [2] and made == [True, False]
+
+
+def test_in_a_window_the_shifted_term_s_objective_takes_the_same_window_target(encoder):
+    # With the shifted term the whole canvas is forwarded, but a grow or fill window's merged target still needs
+    # the sums of the positions no new pixel reaches: the same targets as without the term.
+    session = Session(grid_pixels(), dataclasses.replace(TINY, shift_weight=2.0), encoder=encoder)
+    known = torch.ones(48, 288, dtype=torch.bool)
+    known[:, 240:] = False
+    canvas = torch.where(known, session.exemplar.repeat(1, 1, 6), torch.rand(3, 48, 288))
+    layout = Layout(canvas, known, ~known)
+    with_term = Objective(layout, session.targets(1), session.encoder, session.compute, shift=session._shift(1),
+                          window=True)
+    without = Objective(layout, session.targets(1), session.encoder, session.compute, window=True)
+    assert with_term.partial is None and without.partial is not None
+    for layer in LAYER_WEIGHTS:
+        assert with_term.constant_count[layer] == without.constant_count[layer]
+        assert torch.allclose(with_term.merged_targets[layer], without.merged_targets[layer], rtol=1e-5, atol=1e-7)
+    assert not torch.allclose(without.merged_targets["pool1"], session.targets(1)["pool1"])

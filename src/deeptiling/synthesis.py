@@ -221,12 +221,12 @@ class Objective:
         # a torus every position may see a synthesized pixel through the wrap: none is fixed.
         self.partial, static, self.box = None, None, (0, layout.size[0], 0, layout.size[1])
         ys, xs = moving.any(1).nonzero()[:, 0], moving.any(0).nonzero()[:, 0]
-        if not layout.wrap and len(ys):
+        if not layout.wrap and len(ys) and (shift is None or window):
             start = self._prepared(self.image(self.values(self.canvas)))
             if shift is None:
                 self.box = (int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1)
                 self.partial, static = encoder.around(start, self.box, tuple(LAYER_WEIGHTS))
-            elif window:  # `window_target` needs the sums of the fixed positions
+            else:  # a window with the shifted term: `window_target` needs the fixed positions' sums
                 with torch.no_grad():
                     static = encoder(start, tuple(LAYER_WEIGHTS))
         # Departure (seam line): with `region_fade` the region term's positions fade in over that many pixels
