@@ -57,13 +57,18 @@ def _by_slices(features: torch.Tensor, valid: torch.Tensor, delta: tuple[int, in
     return a[:, keep] @ b[:, keep].T / keep.sum()
 
 
-def test_the_objective_adds_the_weighted_shifted_gram_loss_of_the_merged_image(encoder):
+def long_known_part(encoder) -> tuple[Session, Layout]:
+    """A session on a grid with the shifted term, and a 288 px merged image whose new tile is its last 48 columns:
+    the known part reaches far beyond what the tile's receptive fields reach."""
     session = Session(grid_pixels(), dataclasses.replace(TINY, shift_weight=2.0), encoder=encoder)
-    # A long known part: far beyond the receptive-field crop of the tile (its last 48 columns).
     known = torch.ones(48, 288, dtype=torch.bool)
     known[:, 240:] = False
     canvas = torch.where(known, session.exemplar.repeat(1, 1, 6), torch.rand(3, 48, 288))
-    layout = Layout(canvas, known, ~known)
+    return session, Layout(canvas, known, ~known)
+
+
+def test_the_objective_adds_the_weighted_shifted_gram_loss_of_the_merged_image(encoder):
+    session, layout = long_known_part(encoder)
     term = session._shift(1)
     with_term = Objective(layout, session.targets(1), session.encoder, session.compute, shift=term)
     without = Objective(layout, session.targets(1), session.encoder, session.compute)
@@ -183,11 +188,7 @@ def test_the_term_runs_at_the_coarsest_stage_only(encoder, monkeypatch):
 def test_in_a_window_the_shifted_term_s_objective_takes_the_same_window_target(encoder):
     # With the shifted term the whole canvas is forwarded, but a grow or fill window's merged target still needs
     # the sums of the positions no new pixel reaches: the same targets as without the term.
-    session = Session(grid_pixels(), dataclasses.replace(TINY, shift_weight=2.0), encoder=encoder)
-    known = torch.ones(48, 288, dtype=torch.bool)
-    known[:, 240:] = False
-    canvas = torch.where(known, session.exemplar.repeat(1, 1, 6), torch.rand(3, 48, 288))
-    layout = Layout(canvas, known, ~known)
+    session, layout = long_known_part(encoder)
     with_term = Objective(layout, session.targets(1), session.encoder, session.compute, shift=session._shift(1),
                           window=True)
     without = Objective(layout, session.targets(1), session.encoder, session.compute, window=True)

@@ -13,15 +13,16 @@ import torch
 from PIL import Image
 
 from conftest import TINY, record_schedules, stripes
-from deeptiling import DeeptilingError, Session, from_array, load
+from deeptiling import DeeptilingError, ExtendSpec, Session, from_array, load
 from deeptiling.cli import main
-from deeptiling.config import ANCHORS, FillSpec, GrowSpec
+from deeptiling.config import ANCHORS, FillSpec, GrowSpec, WangSpec
 from deeptiling.errors import InvalidParameter
 from deeptiling.metrics import grid_seams
 from deeptiling.statistics import gram
 from deeptiling.events import ignore
 from deeptiling.plan import box_distance, fill_order, grid, grow_order, tile_seed, window_of
 from deeptiling.store import Canvas, Job, differences, open_job, write_output
+from deeptiling.synthesis import REGION_FADE
 
 
 def test_grid_covers_the_canvas_aligned_to_the_origin():
@@ -339,34 +340,25 @@ def test_fill_learns_only_from_features_whose_receptive_field_is_known(encoder):
     assert not torch.allclose(clean["pool4"], dirty["pool4"])
 
 
-def test_grow_and_fill_windows_fade_the_region_term_in_and_extend_does_not(encoder, monkeypatch):
-    from deeptiling import ExtendSpec, from_array
-    from deeptiling.synthesis import REGION_FADE
-
-    seen = record_schedules(monkeypatch, "region_fade")
+@pytest.mark.parametrize("field, in_windows, in_extend", [
+    ("region_fade", REGION_FADE, 0.0),  # the region term fades in from the known pixels
+    ("window_target", True, False),  # the merged term's target is the window's (`statistics.window_target`)
+])
+def test_grow_and_fill_windows_set_their_schedule_and_extend_does_not(encoder, monkeypatch, field, in_windows,
+                                                                      in_extend):
+    seen = record_schedules(monkeypatch, field)
     image = stripes(32, 32)
     Session(image, TINY, encoder=encoder).grow(GrowSpec((64, 32)))
     missing = np.zeros((32, 32), bool)
     missing[8:24, 8:24] = True
     Session(image, TINY, encoder=encoder).fill(from_array(image), missing)
-    assert seen and set(seen) == {REGION_FADE}
+    assert seen and set(seen) == {in_windows}
     seen.clear()
     Session(image, TINY, encoder=encoder).extend(ExtendSpec())
-    assert seen == [0.0]
+    assert seen == [in_extend]
 
 
-def test_grow_and_fill_windows_take_the_window_s_target_and_extend_and_wang_do_not(encoder, monkeypatch):
-    from deeptiling import ExtendSpec, from_array
-    from deeptiling.config import WangSpec
-
+def test_wang_interiors_keep_eq_2_s_target(encoder, monkeypatch):
     seen = record_schedules(monkeypatch, "window_target")
-    image = stripes(32, 32)
-    Session(image, TINY, encoder=encoder).grow(GrowSpec((64, 32)))
-    missing = np.zeros((32, 32), bool)
-    missing[8:24, 8:24] = True
-    Session(image, TINY, encoder=encoder).fill(from_array(image), missing)
-    assert seen and set(seen) == {True}
-    seen.clear()
-    Session(image, TINY, encoder=encoder).extend(ExtendSpec())
-    Session(stripes(64, 64), TINY, encoder=encoder).wang(WangSpec(colors=2))  # closed: its interiors keep eq. (2)
+    Session(stripes(64, 64), TINY, encoder=encoder).wang(WangSpec(colors=2))  # closed windows
     assert len(seen) > 1 and set(seen) == {False}

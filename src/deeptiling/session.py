@@ -136,7 +136,7 @@ class Session:
             with torch.no_grad():
                 features = self.encoder(image, tuple(LAYER_WEIGHTS))
             self._targets[scale] = {k: gram(v[0], None if known is None else self._learnable(known, k).to(v.device))
-                                  for k, v in features.items()}
+                                    for k, v in features.items()}
         return self._targets[scale]
 
     def features(self, image: Tensor, layers: tuple[str, ...], wrap: bool = False) -> dict[str, Tensor]:

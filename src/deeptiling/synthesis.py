@@ -250,8 +250,7 @@ class Objective:
             y0, y1, x0, x1 = (0, valid.shape[0], 0, valid.shape[1]) if self.partial is None else \
                 self.partial.boxes[layer]
             cells = (slice(y0, y1), slice(x0, x1))
-            assert not changing[:y0].any() and not changing[y1:].any() and not changing[:, :x0].any() and \
-                not changing[:, x1:].any(), "a changing position outside its layer's box"
+            assert changing[cells].sum() == changing.sum(), "a changing position outside its layer's box"
             weights = F.avg_pool2d(fade[None, None], stride)[0, 0][cells].flatten()
             cells_in = region[cells].flatten()
             full = cells_in & (weights > 1 - 1e-6)
