@@ -1,14 +1,15 @@
 """The tile grid of a grow, old code against new, side by side in one run:
 
-    .venv/bin/python benchmarks/grow_seams.py --baseline /path/to/worktree-of-previous-main
+    .venv/bin/python benchmarks/grow_seams.py --baseline /path/to/worktree-of-previous-main [--all] [--size N]
 
-Grows the centre 128x128 of scikit-image's `gravel` photo (a pebble texture, shipped with scikit-image) and of
-a colour texture (--texture, default the shared embark_2.jpg, red smoke) to 384x384 with 128x128 tiles, the
-exemplar in the centre, with each version's default preset, and scores every
-tile border with this checkout's `evaluate --tile 128x128` (the band seam score of docs/evaluate.md), and
-counts the pixels stuck at the end of the range (a channel at 0 or 255: the coloured fringes) near the tile
-borders and elsewhere. The cost per tile is the command's seconds over 8 tiles, in units of one reference
-evaluation (benchmarks/common.py) measured in the same run.
+Grows the centre NxN (default 128) of scikit-image's `gravel` photo (a pebble texture, shipped with
+scikit-image) and of a colour texture (--texture, default the shared embark_2.jpg, red smoke), or with --all
+of every shared texture too, to 3N x 3N: the default grow (tiles of the exemplar's size) of 3 x 3 tiles, the
+exemplar in the centre, with each version's default preset. Every tile border is scored with this checkout's
+`evaluate --tile NxN` (the band seam score of docs/evaluate.md), and the pixels stuck at the end of the range
+(a channel at 0 or 255: the coloured fringes) are counted near the tile borders and elsewhere. The cost per
+tile is the command's seconds over 8 tiles, in units of one reference evaluation (benchmarks/common.py)
+measured in the same run. Ends with each code's medians over the textures and its worst border.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from common import reference_seconds
+from common import reference_seconds, textures
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -31,6 +32,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--baseline", type=Path, required=True, help="a checkout of the previous main")
     parser.add_argument("--texture", type=Path, default=REPO.parent / "shared" / "textures" / "embark_2.jpg")
+    parser.add_argument("--all", action="store_true", help="every shared texture too (beside --texture)")
+    parser.add_argument("--size", type=int, default=128, help="exemplar and tile side")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "grow_seams")
     args = parser.parse_args()
     import numpy as np
@@ -44,32 +47,45 @@ def main() -> None:
     print("| texture | code | cost per tile | seam (mean) | seam median | seam worst | at the seam pair (median) "
           "| clipped, near borders | clipped, elsewhere |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for label, image in (("gravel", skimage.data.gravel()), (args.texture.stem, deeptiling.load(args.texture).pixels)):
-        top, left = (image.shape[0] - 128) // 2, (image.shape[1] - 128) // 2
-        exemplar = args.out / f"{label}128.png"
-        deeptiling.save(np.ascontiguousarray(image[top: top + 128, left: left + 128]), exemplar)
+    n = args.size
+    paths = textures(args.texture.parent) if args.all else [args.texture]
+    results: dict[str, list[dict]] = {"old": [], "new": []}
+    for label, image in [("gravel", skimage.data.gravel())] + [(p.stem, deeptiling.load(p).pixels) for p in paths]:
+        if min(image.shape[:2]) < n:
+            continue
+        top, left = (image.shape[0] - n) // 2, (image.shape[1] - n) // 2
+        exemplar = args.out / f"{label}{n}.png"
+        deeptiling.save(np.ascontiguousarray(image[top: top + n, left: left + n, :3]), exemplar)
         for name, src in (("old", args.baseline / "src"), ("new", REPO / "src")):
             out = args.out / f"{label}_{name}.png"
             env = {**os.environ, "PYTHONPATH": str(src)}
             start = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "deeptiling.cli", "grow", str(exemplar), "--size", "384x384",
-                            "--anchor", "center", "--tile", "128x128", "-o", str(out), "-q"], env=env, check=True)
+            subprocess.run([sys.executable, "-m", "deeptiling.cli", "grow", str(exemplar), "--size", f"{3 * n}x{3 * n}",
+                            "--anchor", "center", "-o", str(out), "-q"], env=env, check=True)
             seconds = time.perf_counter() - start
             scored = subprocess.run([sys.executable, "-m", "deeptiling.cli", "evaluate", str(out), "--exemplar",
-                                     str(exemplar), "--tile", "128x128", "--json"], capture_output=True, text=True,
+                                     str(exemplar), "--tile", f"{n}x{n}", "--json"], capture_output=True, text=True,
                                     env={**os.environ, "PYTHONPATH": str(REPO / "src")}, check=True)
             e = json.loads(scored.stdout)
             at = statistics.median(s["at_seam"] for s in e["seams"])
             m = e["metrics"]
             grown = deeptiling.load(out).pixels
             near = np.zeros(grown.shape[:2], bool)
-            for line in (128, 256):  # the tile borders, 4 px either side
+            for line in (n, 2 * n):  # the tile borders, 4 px either side
                 near[:, line - 4: line + 4] = near[line - 4: line + 4] = True
+            results[name].append({"cost": seconds / 8 / unit, **{k: m[k] for k in ("seam", "seam_worst", "gram",
+                                                                                   "swd", "lbp")}})
             print(f"| {label} | {name} | {seconds / 8 / unit:.1f} | {m['seam']:.2f} | {m['seam_median']:.2f} | "
                   f"{m['seam_worst']:.2f} | {at:.2f} | {clipped(grown, near):.4f} | {clipped(grown, ~near):.4f} |",
                   flush=True)
         pixels = deeptiling.load(exemplar).pixels
         print(f"| {label} | exemplar | | | | | | | {clipped(pixels, np.ones(pixels.shape[:2], bool)):.4f} |")
+    print("\n| code | textures | cost per tile | seam (mean), median | seam worst, median | worst border | gram | swd "
+          "| lbp |\n|---|---|---|---|---|---|---|---|---|")
+    for name, rows in results.items():
+        med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
+        print(f"| {name} | {len(rows)} | {med['cost']:.1f} | {med['seam']:.2f} | {med['seam_worst']:.2f} | "
+              f"{max(r['seam_worst'] for r in rows):.2f} | {med['gram']:.2e} | {med['swd']:.2e} | {med['lbp']:.4f} |")
 
 
 def clipped(pixels, where) -> float:

@@ -11,7 +11,7 @@ from deeptiling import ExtendSpec, Session, from_array
 from deeptiling.evaluation import evaluate
 from deeptiling.layouts import extend_layout
 from deeptiling.metrics import Seam, seam_score
-from deeptiling.poisson import seam_correction
+from deeptiling.poisson import SEAM_WIDTH, UNTRUSTED, seam_correction
 from deeptiling.initialization import mirror_source
 from deeptiling.statistics import (fade_in, known_distance, gram, gram_loss, layer_position_weights, reached,
                                    window_target)
@@ -59,6 +59,26 @@ def test_across_the_seam_no_edge_and_the_band_ramps_to_the_untouched_pixels():
     assert torch.allclose(fixed[:, :, 32:39], expected.expand(3, 8, 7), atol=1e-5)
     assert torch.equal(fixed[:, :, 39:], canvas[:, :, 39:])
     assert torch.equal(fixed[:, :, :32], canvas[:, :, :32])
+
+
+@pytest.mark.parametrize("columns", [1, 2])
+def test_an_outlier_beside_the_seam_is_not_carried_into_the_tile(columns):
+    # A smooth texture continued exactly across the seam at x = 64, but the optimization left the first
+    # `columns` new columns brighter by 0.3 (they lag behind the rest). Keeping their gradient to the next
+    # column would move that step one or two pixels into the tile: the line beside the seam.
+    rgb = 0.1 + 0.5 * from_array(smooth_field(64, 128, seed=4)).rgb()
+    canvas = rgb.clone()
+    canvas[:, :, 64: 64 + columns] += 0.3
+    known = torch.zeros(64, 128, dtype=torch.bool)
+    known[:, :64] = True
+    seam, exemplar = Seam("vertical", 64, 0, 64), rgb[:, :, :64]
+    trusted = seam_correction(canvas, known, ~known, SEAM_WIDTH, untrusted=0)
+    fixed = seam_correction(canvas, known, ~known, SEAM_WIDTH)
+    assert UNTRUSTED >= columns
+    assert seam_score(trusted, seam, exemplar, (~known).numpy()) > 3  # the outlier's step, moved inward
+    assert seam_score(fixed, seam, exemplar, (~known).numpy()) < 1.5
+    assert (fixed - rgb).abs().max() < 0.3 / 2  # the bridge lies between the known pixels and the tile's
+    assert torch.equal(fixed[:, :, :64], canvas[:, :, :64])
 
 
 def test_the_band_is_measured_from_the_nearest_known_pixel():

@@ -16,9 +16,15 @@ NEIGHBOURS = ((0, 1), (0, -1), (1, 0), (-1, 0))
 # worst: 1.10 and 2.28 for 8 px, 1.09 and 2.31 for 16 px (twice the change to the tile's pixels); the
 # screened correction this replaced gave 1.35 and 2.44.
 SEAM_WIDTH = 8
+# New pixels within this distance of a known one are the optimization's least constrained: their gradients
+# away from the known pixels are not kept (`seam_correction`). Rescored on the forty seam-off extends of
+# docs/benchmarks.md ("The untrusted pixels"), band seam median and worst: 1.05 and 2.00 keeping them all,
+# 0.87 and 1.76 for 2 px.
+UNTRUSTED = 2.0
 
 
-def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, width: float, wrap: bool = False) -> Tensor:
+def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, width: float, wrap: bool = False,
+                    untrusted: float = UNTRUSTED) -> Tensor:
     """Poisson correction (Perez et al. 2003, "Poisson image editing") of the `synth` pixels of `canvas`
     (3, H, W) within `width` pixels of a known one; every other pixel stays as it is.
 
@@ -31,11 +37,18 @@ def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, width: float, 
     known side's last gradient instead, which doubled an edge that ends at the seam (swl_input, whose last
     known pair is 2.5 times the mean step: an 8 px band scored 1.6 to 2.4 with that gradient continued, 1.02
     to 1.06 without), and its screening left a fifth of every jump at the seam (a 7.75 jump left 2.44).
+    Departure (the line beside the seam): the new pixels within `untrusted` of a known one are an outlier of
+    the optimization. They lag behind the rest from the coarsest stage on (on embark_3 the first two new
+    columns kept a red that the stages after it moved away from; the first had half the interior's gradient),
+    and keeping their gradients to the pixels beyond moved that step one or two pixels into the tile. Between
+    them and the pixels farther from the known ones g_pq = 0 too, so that they bridge the seam; along the seam
+    their gradients are kept. `untrusted` 0 keeps every gradient.
     Pixels neither known nor synthesized are left out (a free, Neumann boundary). With `wrap` the canvas is a
     torus: neighbours across an edge are on the opposite edge, and so is the distance to the known pixels.
     """
     known_np, synth_np = known.numpy(), synth.numpy()
-    band = synth_np & (known_distance(known, wrap).numpy() <= width)
+    distance = known_distance(known, wrap).numpy()
+    band = synth_np & (distance <= width)
     height, width_px = band.shape
     ys, xs = np.nonzero(band)
     n = len(ys)
@@ -60,10 +73,12 @@ def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, width: float, 
         q_known = inside & known_np[qy_c, qx_c]
         q_fixed = inside & synth_np[qy_c, qx_c] & ~q_band  # synthesized, beyond the band
         diagonal += q_band | q_known | q_fixed
-        p = np.nonzero(q_band)[0]  # both in the band: keep the texture's gradient
+        p = np.nonzero(q_band)[0]  # both in the band: keep the texture's gradient, but an untrusted one's
         rows.append(p)
         cols.append(index[qy[p], qx[p]])
-        rhs[:, p] += t[:, p] - image[:, qy[p], qx[p]]
+        dp, dq = distance[ys[p], xs[p]], distance[qy[p], qx[p]]
+        kept = p[(np.minimum(dp, dq) > untrusted) | (dp == dq)]
+        rhs[:, kept] += t[:, kept] - image[:, qy[kept], qx[kept]]
         p = np.nonzero(q_fixed)[0]  # x_q = t_q, so the pair asks for x_p = t_p
         rhs[:, p] += t[:, p]
         p = np.nonzero(q_known)[0]  # across the seam: x_p = k_q
