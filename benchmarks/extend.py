@@ -154,7 +154,8 @@ def rescore(args) -> None:
     from deeptiling.evaluation import evaluate
     from deeptiling.poisson import SEAM_WIDTH, seam_correction
 
-    columns = ["fix_seconds", "seam_off", "seam_on", "gram_off", "gram_on", "swd_off", "swd_on"]
+    columns = ["fix_seconds", "seam_off", "seam_on", "gram_off", "gram_on", "swd_off", "swd_on", "lbp_off",
+               "lbp_on"]
     rows, runs = [], []
     print(f"seam fix (band {SEAM_WIDTH:g} px) on the saved seam-off outputs, {args.size}² crops\n")
     for path in textures(args.textures):
@@ -174,7 +175,8 @@ def rescore(args) -> None:
             on[~known.numpy()] = off.encode(fixed)[~known.numpy()]
             for suffix, image in (("_off", off), ("_on", deeptiling.from_array(on))):
                 e = evaluate(session, image, (x, y, side, side))
-                r.update({f"seam{suffix}": e.seam_mean, f"gram{suffix}": e.gram, f"swd{suffix}": e.swd})
+                r.update({f"seam{suffix}": e.seam_mean, f"gram{suffix}": e.gram, f"swd{suffix}": e.swd,
+                          f"lbp{suffix}": e.lbp})
             deeptiling.save(on, REPO / "benchmarks" / "out" / f"{path.stem}_{direction}_fast_on.png")
             runs.append((path.name, direction, r))
             rows.append([f"{path.name} ({side}²)", direction] + [fmt(c, r[c]) for c in columns])

@@ -3,8 +3,8 @@
     .venv/bin/python benchmarks/grow_seams.py --baseline /path/to/worktree-of-previous-main [--all] [--size N]
 
 Grows the centre NxN (default 128) of scikit-image's `gravel` photo (a pebble texture, shipped with
-scikit-image) and of a colour texture (--texture, default the shared embark_2.jpg, red smoke), or with --all
-of every shared texture too, to 3N x 3N: the default grow (tiles of the exemplar's size) of 3 x 3 tiles, the
+scikit-image) and of colour textures (--texture, repeatable, default the shared embark_2.jpg, red smoke; --all:
+every shared texture) to 3N x 3N: the default grow (tiles of the exemplar's size) of 3 x 3 tiles, the
 exemplar in the centre, with each version's default preset. Every tile border is scored with this checkout's
 `evaluate --tile NxN` (the band seam score of docs/evaluate.md), and the pixels stuck at the end of the range
 (a channel at 0 or 255: the coloured fringes) are counted near the tile borders and elsewhere. The cost per
@@ -31,8 +31,11 @@ REPO = Path(__file__).resolve().parents[1]
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--baseline", type=Path, required=True, help="a checkout of the previous main")
-    parser.add_argument("--texture", type=Path, default=REPO.parent / "shared" / "textures" / "embark_2.jpg")
-    parser.add_argument("--all", action="store_true", help="every shared texture too (beside --texture)")
+    parser.add_argument("--texture", type=Path, action="append",
+                        help="a colour texture (repeatable; default the shared embark_2.jpg)")
+    parser.add_argument("--all", action="store_true", help="every shared texture (instead of --texture)")
+    parser.add_argument("--textures", type=Path, default=REPO.parent / "shared" / "textures",
+                        help="the shared textures' folder, for --all")
     parser.add_argument("--size", type=int, default=128, help="exemplar and tile side")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "grow_seams")
     args = parser.parse_args()
@@ -48,14 +51,15 @@ def main() -> None:
           "| clipped, near borders | clipped, elsewhere |")
     print("|---|---|---|---|---|---|---|---|---|")
     n = args.size
-    paths = textures(args.texture.parent) if args.all else [args.texture]
+    paths = textures(args.textures) if args.all else args.texture or [args.textures / "embark_2.jpg"]
     results: dict[str, list[dict]] = {"old": [], "new": []}
     for label, image in [("gravel", skimage.data.gravel())] + [(p.stem, deeptiling.load(p).pixels) for p in paths]:
         if min(image.shape[:2]) < n:
             continue
         top, left = (image.shape[0] - n) // 2, (image.shape[1] - n) // 2
         exemplar = args.out / f"{label}{n}.png"
-        deeptiling.save(np.ascontiguousarray(image[top: top + n, left: left + n, :3]), exemplar)
+        crop = image[top: top + n, left: left + n]
+        deeptiling.save(np.ascontiguousarray(crop if crop.ndim == 2 else crop[..., :3]), exemplar)
         for name, src in (("old", args.baseline / "src"), ("new", REPO / "src")):
             out = args.out / f"{label}_{name}.png"
             env = {**os.environ, "PYTHONPATH": str(src)}
