@@ -11,7 +11,7 @@ from deeptiling import ExtendSpec, Session, from_array
 from deeptiling.evaluation import evaluate
 from deeptiling.layouts import extend_layout
 from deeptiling.metrics import Seam, seam_score
-from deeptiling.poisson import SEAM_WIDTH, UNTRUSTED, seam_correction
+from deeptiling.poisson import SEAM_WIDTH, UNTRUSTED, across_weight, boundary_normal, seam_correction
 from deeptiling.initialization import mirror_source
 from deeptiling.statistics import (fade_in, known_distance, gram, gram_loss, layer_position_weights, reached,
                                    window_target)
@@ -79,6 +79,22 @@ def test_an_outlier_beside_the_seam_is_not_carried_into_the_tile(columns):
     assert seam_score(fixed, seam, exemplar, (~known).numpy()) < 1.5
     assert (fixed - rgb).abs().max() < 0.3 / 2  # the bridge lies between the known pixels and the tile's
     assert torch.equal(fixed[:, :, :64], canvas[:, :, :64])
+
+
+def test_only_the_part_of_a_gradient_across_the_boundary_is_dropped():
+    # A straight seam (known: the left 8 columns): a step across it keeps nothing, one along it everything.
+    known = torch.zeros(16, 16, dtype=torch.bool)
+    known[:, :8] = True
+    normal = boundary_normal(known_distance(known).numpy())
+    p = (np.array([5]), np.array([9]))
+    assert across_weight(normal, p, (p[0], p[1] + 1), (0, 1)) == pytest.approx([0.0])
+    assert across_weight(normal, p, (p[0] + 1, p[1]), (1, 0)) == pytest.approx([1.0])
+    # A diagonal boundary (known: below the diagonal y > x): half of each axis step lies along it.
+    diagonal = torch.tril(torch.ones(32, 32, dtype=torch.bool), diagonal=-1)
+    normal = boundary_normal(known_distance(diagonal).numpy())
+    p = (np.array([10]), np.array([16]))  # six columns right of the diagonal, inside the new pixels
+    assert across_weight(normal, p, (p[0], p[1] + 1), (0, 1)) == pytest.approx([0.5], abs=0.05)
+    assert across_weight(normal, p, (p[0] + 1, p[1]), (1, 0)) == pytest.approx([0.5], abs=0.05)
 
 
 def test_the_band_is_measured_from_the_nearest_known_pixel():

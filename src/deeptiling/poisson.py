@@ -23,6 +23,31 @@ SEAM_WIDTH = 8
 UNTRUSTED = 2.0
 
 
+def boundary_normal(distance: np.ndarray, wrap: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The unit gradient (y, x) of a distance field (H, W): the direction away from the known pixels; 0 where
+    the field is flat. Central differences (one-sided at the edges, or across them on a torus)."""
+    if wrap:
+        gy = (np.roll(distance, -1, 0) - np.roll(distance, 1, 0)) / 2
+        gx = (np.roll(distance, -1, 1) - np.roll(distance, 1, 1)) / 2
+    else:
+        gy, gx = np.gradient(distance)
+    length = np.hypot(gy, gx)
+    length[length == 0] = 1.0
+    return gy / length, gx / length
+
+
+def across_weight(normal: tuple[np.ndarray, np.ndarray], p: tuple[np.ndarray, np.ndarray],
+                  q: tuple[np.ndarray, np.ndarray], step: tuple[int, int]) -> np.ndarray:
+    """Per pair of neighbours p, q = p + `step`: 1 - (n.e)^2, n the `boundary_normal` at the pair (the mean of
+    p's and q's, normalized) and e the unit step. The part of a gradient along e that lies along the boundary,
+    for a gradient along e (the projection I - n n^T without its cross term): 0 across a straight seam, 1
+    along it, 1/2 each way on a diagonal."""
+    ny, nx = (normal[0][p] + normal[0][q]) / 2, (normal[1][p] + normal[1][q]) / 2
+    length = np.hypot(ny, nx)
+    length[length == 0] = 1.0
+    return 1.0 - ((ny * step[0] + nx * step[1]) / length) ** 2
+
+
 def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, width: float, wrap: bool = False,
                     untrusted: float = UNTRUSTED) -> Tensor:
     """Poisson correction (Perez et al. 2003, "Poisson image editing") of the `synth` pixels of `canvas`
@@ -40,9 +65,9 @@ def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, width: float, 
     Departure (the line beside the seam): the new pixels within `untrusted` of a known one are an outlier of
     the optimization. They lag behind the rest from the coarsest stage on (on embark_3 the first two new
     columns kept a red that the stages after it moved away from; the first had half the interior's gradient),
-    and keeping their gradients to the pixels beyond moved that step one or two pixels into the tile. Between
-    them and the pixels farther from the known ones g_pq = 0 too, so that they bridge the seam; along the seam
-    their gradients are kept. `untrusted` 0 keeps every gradient.
+    and keeping their gradients to the pixels beyond moved that step one or two pixels into the tile. Their
+    guidance keeps only its part along the boundary (`across_weight`): none across a straight seam, so that
+    they bridge it, all along it. `untrusted` 0 keeps every gradient.
     Pixels neither known nor synthesized are left out (a free, Neumann boundary). With `wrap` the canvas is a
     torus: neighbours across an edge are on the opposite edge, and so is the distance to the known pixels.
     """
@@ -54,6 +79,7 @@ def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, width: float, 
     n = len(ys)
     if n == 0:
         return canvas
+    normal = boundary_normal(distance, wrap)
     index = np.full((height, width_px), -1, np.int64)
     index[ys, xs] = np.arange(n)
     image = canvas.double().numpy()
@@ -76,9 +102,9 @@ def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, width: float, 
         p = np.nonzero(q_band)[0]  # both in the band: keep the texture's gradient, but an untrusted one's
         rows.append(p)
         cols.append(index[qy[p], qx[p]])
-        dp, dq = distance[ys[p], xs[p]], distance[qy[p], qx[p]]
-        kept = p[(np.minimum(dp, dq) > untrusted) | (dp == dq)]
-        rhs[:, kept] += t[:, kept] - image[:, qy[kept], qx[kept]]
+        weight = across_weight(normal, (ys[p], xs[p]), (qy[p], qx[p]), (dy, dx))
+        weight[np.minimum(distance[ys[p], xs[p]], distance[qy[p], qx[p]]) > untrusted] = 1.0
+        rhs[:, p] += weight * (t[:, p] - image[:, qy[p], qx[p]])
         p = np.nonzero(q_fixed)[0]  # x_q = t_q, so the pair asks for x_p = t_p
         rhs[:, p] += t[:, p]
         p = np.nonzero(q_known)[0]  # across the seam: x_p = k_q
