@@ -16,10 +16,10 @@ NEIGHBOURS = ((0, 1), (0, -1), (1, 0), (-1, 0))
 # worst: 1.10 and 2.28 for 8 px, 1.09 and 2.31 for 16 px (twice the change to the tile's pixels); the
 # screened correction this replaced gave 1.35 and 2.44.
 SEAM_WIDTH = 8
-# New pixels within this distance of a known one are the optimization's least constrained: their gradients
-# away from the known pixels are not kept (`seam_correction`). Rescored on the forty seam-off extends of
-# docs/benchmarks.md ("The untrusted pixels"), band seam median and worst: 1.05 and 2.00 keeping them all,
-# 0.87 and 1.76 for 2 px.
+# New pixels within this distance of a known one are the optimization's least constrained: of their gradients
+# only the part along the boundary is kept (`seam_correction`, `across_weight`). Rescored on the forty seam-off
+# extends of docs/benchmarks.md ("The untrusted pixels"), band seam median and worst: 1.05 and 2.00 keeping
+# them all, 0.87 and 1.76 for 2 px.
 UNTRUSTED = 2.0
 
 
@@ -99,7 +99,7 @@ def seam_correction(canvas: Tensor, known: Tensor, synth: Tensor, width: float, 
         q_known = inside & known_np[qy_c, qx_c]
         q_fixed = inside & synth_np[qy_c, qx_c] & ~q_band  # synthesized, beyond the band
         diagonal += q_band | q_known | q_fixed
-        p = np.nonzero(q_band)[0]  # both in the band: keep the texture's gradient, but an untrusted one's
+        p = np.nonzero(q_band)[0]  # both in the band: the texture's gradient (an untrusted pair's along the boundary)
         rows.append(p)
         cols.append(index[qy[p], qx[p]])
         weight = across_weight(normal, (ys[p], xs[p]), (qy[p], qx[p]), (dy, dx))
