@@ -4,6 +4,7 @@
     .venv/bin/python benchmarks/extend.py seams     # fast in all four directions, seam fix off and on
     .venv/bin/python benchmarks/extend.py alpha     # seam against the seam init's alpha, fix off
     .venv/bin/python benchmarks/extend.py rescore   # the seam fix on the saved "off" outputs of `seams`
+        [--untrusted 2,0,3]                         # several untrusted widths, each with its band profile
     .venv/bin/python benchmarks/extend.py photo     # the band seam of each photo itself beyond its crop
 
 Every run is its own process, so that peak RSS is that run's. In `compare`, `paper` gets the seconds `fast`
@@ -147,17 +148,22 @@ def seams(args) -> None:
 
 def rescore(args) -> None:
     """Score the seam fix on the "off" images `seams` saved (what --no-seam-correction writes), applying the
-    correction exactly as synthesis does; no optimization is run, so it takes seconds per texture."""
+    correction exactly as synthesis does; no optimization is run, so it takes seconds per texture. With
+    several --untrusted widths, the first is the one whose outputs are saved and tabled in full; each is
+    summed up after, with its band profile out to PROFILE_DEPTH pairs into the tile (past the scored band)."""
     import torch
 
     import deeptiling
     from deeptiling.evaluation import evaluate
     from deeptiling.poisson import SEAM_WIDTH, seam_correction
 
+    widths = [float(u) for u in args.untrusted.split(",")]
     columns = ["fix_seconds", "seam_off", "seam_on", "gram_off", "gram_on", "swd_off", "swd_on", "lbp_off",
                "lbp_on"]
     rows, runs = [], []
-    print(f"seam fix (band {SEAM_WIDTH:g} px) on the saved seam-off outputs, {args.size}² crops\n")
+    scored: dict[float, list[dict]] = {u: [] for u in widths}
+    print(f"seam fix (band {SEAM_WIDTH:g} px, untrusted {widths[0]:g} px) on the saved seam-off outputs, "
+          f"{args.size}² crops\n")
     for path in textures(args.textures):
         crop = centre_crop(path, args.size)
         side = crop.shape[0]
@@ -168,20 +174,62 @@ def rescore(args) -> None:
             x, y = box[direction]
             known = torch.zeros(off.height, off.width, dtype=torch.bool)
             known[y: y + side, x: x + side] = True
-            start = time.perf_counter()
-            fixed = seam_correction(off.rgb(), known, ~known, SEAM_WIDTH)
-            r = {"fix_seconds": time.perf_counter() - start}
-            on = off.pixels.copy()
-            on[~known.numpy()] = off.encode(fixed)[~known.numpy()]
-            for suffix, image in (("_off", off), ("_on", deeptiling.from_array(on))):
-                e = evaluate(session, image, (x, y, side, side))
-                r.update({f"seam{suffix}": e.seam_mean, f"gram{suffix}": e.gram, f"swd{suffix}": e.swd,
-                          f"lbp{suffix}": e.lbp})
-            deeptiling.save(on, REPO / "benchmarks" / "out" / f"{path.stem}_{direction}_fast_on.png")
+            e = evaluate(session, off, (x, y, side, side))
+            r = {"seam_off": e.seam_mean, "gram_off": e.gram, "swd_off": e.swd, "lbp_off": e.lbp}
+            for u in widths:
+                start = time.perf_counter()
+                fixed = seam_correction(off.rgb(), known, ~known, SEAM_WIDTH, untrusted=u)
+                seconds = time.perf_counter() - start
+                on = off.pixels.copy()
+                on[~known.numpy()] = off.encode(fixed)[~known.numpy()]
+                e = evaluate(session, deeptiling.from_array(on), (x, y, side, side))
+                scored[u].append({"seam": e.seam_mean, "gram": e.gram, "swd": e.swd, "lbp": e.lbp,
+                                  "profile": tile_profile(deeptiling.from_array(on).rgb(), e.seams[0], direction,
+                                                          deeptiling.from_array(crop).rgb())})
+                if u == widths[0]:
+                    r.update({"fix_seconds": seconds, "seam_on": e.seam_mean, "gram_on": e.gram, "swd_on": e.swd,
+                              "lbp_on": e.lbp})
+                    deeptiling.save(on, REPO / "benchmarks" / "out" / f"{path.stem}_{direction}_fast_on.png")
             runs.append((path.name, direction, r))
             rows.append([f"{path.name} ({side}²)", direction] + [fmt(c, r[c]) for c in columns])
     summarize(rows, runs, columns, args.directions)
-    print(f"the fix took {statistics.median(r['fix_seconds'] for _, _, r in runs):.2f} s median")
+    print(f"the fix took {statistics.median(r['fix_seconds'] for _, _, r in runs):.2f} s median\n")
+    offsets = range(-3, PROFILE_DEPTH + 1)
+    header = ["untrusted", "seam median", "seam worst", "gram", "swd", "lbp",
+              f"worst pair 0..{PROFILE_DEPTH}: median", "worst"] + [f"{k:+d}" for k in offsets]
+    first = scored[widths[0]]
+    lines = []
+    for u in widths:
+        runs_u = scored[u]
+        worst = [max(v for k, v in r["profile"].items() if k >= 0) for r in runs_u]
+        lines.append([f"{u:g}", fmt("seam", statistics.median(r["seam"] for r in runs_u)),
+                      fmt("seam", max(r["seam"] for r in runs_u))]
+                     + [f"{statistics.median(a[m] / b[m] for a, b in zip(runs_u, first)):.3f}x"
+                        for m in ("gram", "swd", "lbp")]
+                     + [fmt("seam", statistics.median(worst)), fmt("seam", max(worst))]
+                     + [fmt("seam", statistics.median(r["profile"][k] for r in runs_u if k in r["profile"]))
+                        for k in offsets])
+    print(f"Per untrusted width: medians over the runs (gram, swd, lbp per run over untrusted {widths[0]:g}'s); "
+          "the band profile: median per pair offset into the tile (0: the pair at the seam)\n")
+    table(header, lines)
+
+
+# How many pairs into the tile `rescore` profiles the band: past the band `evaluate` scores (SEAM_BAND - 1 = 3
+# pairs) and the correction's SEAM_WIDTH, so that a step moved past either is seen.
+PROFILE_DEPTH = 10
+
+
+def tile_profile(rgb, seam, direction: str, exemplar) -> dict[int, float]:
+    """{k: the seam's pair k into the tile (negative: into the original), mean over the seam's length, over the
+    exemplar's mean pair difference}, for k from -3 to PROFILE_DEPTH, where the image holds the pair."""
+    from deeptiling.metrics import Seam, seam_band, seam_baseline
+
+    sign = 1 if direction in ("right", "down") else -1
+    length = rgb.shape[2] if seam.orientation == "vertical" else rgb.shape[1]
+    ks = [k for k in range(-3, PROFILE_DEPTH + 1) if 0 <= seam.at - 1 + sign * k and seam.at + sign * k < length]
+    line = Seam(seam.orientation, seam.at, seam.start, seam.end)
+    band = seam_band(rgb, line, seam_baseline(exemplar, seam.orientation), tuple(sign * k for k in ks))
+    return dict(zip(ks, band.mean(1).tolist()))
 
 
 def alpha(args) -> None:
@@ -253,7 +301,12 @@ def main() -> None:
     parser.add_argument("--direction", help=argparse.SUPPRESS)
     parser.add_argument("--fields", default="{}", help=argparse.SUPPRESS)
     parser.add_argument("--fix-both", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--untrusted", default=None,
+                        help="rescore: comma-separated widths of the untrusted pixels (default: the library's)")
     args = parser.parse_args()
+    if args.untrusted is None:
+        from deeptiling.poisson import UNTRUSTED
+        args.untrusted = f"{UNTRUSTED:g}"
     if args.mode == "one":
         print(json.dumps(run_one(args.texture, args.size, args.direction, json.loads(args.fields), args.fix_both)))
     else:
