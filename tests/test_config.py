@@ -33,6 +33,7 @@ def test_overrides():
     ({"scales": (1, 2)}, "scales: got (1, 2), expected coarse to fine"),
     ({"scales": (0,)}, "scales: got (0,), expected positive integers"),
     ({"region_weight": -1.0}, "region_weight: got -1.0, expected a number >= 0"),
+    ({"dither_weight": -1.0}, "dither_weight: got -1.0, expected a number >= 0"),
     ({"alpha": 0.0}, "alpha: got 0.0, expected a positive number"),
     ({"seed": 1.5}, "seed: got 1.5, expected a non-negative integer"),
 ])
@@ -45,6 +46,7 @@ def test_bad_options_name_the_parameter(kwargs, message):
     ({"region_fade": -2.0}, "region_fade: got -2.0, expected a number >= 0"),
     ({"region_fade": float("nan")}, "region_fade: got nan, expected a number >= 0"),
     ({"region_weight": -1.0}, "region_weight: got -1.0, expected a number >= 0"),
+    ({"dither_weight": -0.5}, "dither_weight: got -0.5, expected a number >= 0"),
 ])
 def test_bad_schedules_name_the_parameter(kwargs, message):
     with pytest.raises(InvalidParameter, match=re.escape(message)):

@@ -56,6 +56,8 @@ class Schedule:
     window_target: bool = option(False, "the merged term's target is the window's (`statistics.window_target`: "
                                         "grow and fill windows) instead of the exemplar's Gram matrices (eq. 2)")
     histogram_weight: float = option(1.0, "weight of matching the new pixels' colour histogram (0: the paper's)")
+    dither_weight: float = option(0.0, "weight of the penalty on the new pixels' one-pixel checkerboard dither "
+                                       "beyond the exemplar's (0: off, the paper's)")
     shift_weight: float = option(10.0, "weight of the shifted Gram matrices for a regular exemplar, times how "
                                        "regular it is (0: the paper's)")
     seam_correction: bool = option(True, "remove the cut at each seam in the gradient domain")
@@ -68,6 +70,7 @@ class Schedule:
         _check_non_negative("region_weight", self.region_weight)
         _check_non_negative("region_fade", self.region_fade)
         _check_non_negative("histogram_weight", self.histogram_weight)
+        _check_non_negative("dither_weight", self.dither_weight)
         _check_non_negative("shift_weight", self.shift_weight)
         if not self.scales or any(not isinstance(s, int) or s < 1 for s in self.scales):
             raise invalid("scales", self.scales, "positive integers, e.g. 4,2,1")
@@ -113,6 +116,10 @@ class Options:
     histogram_weight: float | None = option(
         None, "weight of matching the new pixels' colour histogram, which Gram matrices do not pin "
               "(default: the preset's, fast 1, paper 0)", metavar="W")
+    dither_weight: float | None = option(
+        None, "weight of the penalty on the new pixels' one-pixel checkerboard dither beyond the exemplar's, the "
+              "rainbow speckle Gram matrices let through where colours blend; 0.01 removed it on a 128 px crop "
+              "(default: the preset's, 0: off)", metavar="W")
     spectrum_weight: float | None = option(
         0.0, "weight of the spectrum constraint that holds a regular texture's period and orientation (Liu et al. "
              "2016); auto: chosen from how regular the exemplar is (0 for stochastic ones). Off by default: on "
@@ -146,7 +153,7 @@ class Options:
             raise invalid("device", self.device, f"one of {', '.join(DEVICES)} (or cuda:N)")
         if self.iterations is not None and any(not isinstance(n, int) or n < 1 for n in self.iterations):
             raise invalid("iterations", self.iterations, "positive integers")
-        for name in ("region_weight", "histogram_weight", "spectrum_weight", "shift_weight"):
+        for name in ("region_weight", "histogram_weight", "dither_weight", "spectrum_weight", "shift_weight"):
             if getattr(self, name) is not None:
                 _check_non_negative(name, getattr(self, name))
         for name in ("learning_rate", "time_limit", "alpha"):
@@ -165,7 +172,7 @@ class Options:
         if len(iterations) == 1:
             iterations = iterations * len(scales)
         overrides = {name: getattr(self, name) for name in ("learning_rate", "region_weight", "histogram_weight",
-                                                            "seam_correction")
+                                                            "dither_weight", "seam_correction")
                      if getattr(self, name) is not None}
         return replace(base, scales=tuple(scales), iterations=tuple(iterations), **overrides)
 

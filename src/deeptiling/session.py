@@ -21,11 +21,11 @@ from .events import Callback, TileFinished, TileStarted, ignore
 from .hardware import available_memory, resolve
 from .initialization import paper_alpha
 from .layouts import Box, Placement, extend_layout, tileable_layout
-from .statistics import (feature_rows, gram, gram_loss, histogram_directions, layer_position_weights, reached,
-                         shifted_gram)
+from .statistics import (dither_energy, feature_rows, gram, gram_loss, histogram_directions, layer_position_weights,
+                         reached, shifted_gram)
 from .metrics import centre_crop
 from .spectrum import SPECTRUM_WEIGHT, lattice, modulus, regular_weight, spectrum_view
-from .synthesis import (LAYER_WEIGHTS, REGION_FADE, SHIFT_LAYERS, HistogramTerm, Layout, ShiftTerm,
+from .synthesis import (LAYER_WEIGHTS, REGION_FADE, SHIFT_LAYERS, DitherTerm, HistogramTerm, Layout, ShiftTerm,
                         SpectrumTerm, covered, downsample, shift_masks, synthesize, synthesized_box)
 from .material import Map, Material, as_material
 from .texture import Texture
@@ -188,7 +188,8 @@ class Session:
                              callback, self.options.seed if seed is None else seed, self._spectrum,
                              self._shift if self.shift_weight > 0 else None,
                              self._histogram if schedule.histogram_weight > 0 else None,
-                             None if closed and self.options.init == "auto" else self.lattice)
+                             None if closed and self.options.init == "auto" else self.lattice,
+                             self._dither if schedule.dither_weight > 0 else None)
         except (torch.OutOfMemoryError, MemoryError, RuntimeError) as e:
             if not isinstance(e, (torch.OutOfMemoryError, MemoryError)) and "alloc" not in str(e).lower():
                 raise
@@ -223,6 +224,11 @@ class Session:
             self._histograms[scale] = HistogramTerm(directions, (directions @ pixels).sort(1).values,
                                                     self.schedule.histogram_weight)
         return self._histograms[scale]
+
+    def _dither(self, scale: int) -> DitherTerm:
+        """The dither term at downsampling factor `scale`: the exemplar's (known) pixels' dither energy there."""
+        exemplar, known = self._exemplar_at(scale)
+        return DitherTerm(float(dither_energy(exemplar, known)), self.schedule.dither_weight)
 
     def _spectrum(self, stage: Layout, scale: int) -> SpectrumTerm | None:
         """The spectrum term of a stage whose new pixels fill a box no larger than the exemplar at that scale:

@@ -151,6 +151,31 @@ def histogram_loss(values: Tensor, directions: Tensor, target: Tensor) -> Tensor
     return ((directions @ values).sort(1).values - target).pow(2).mean()
 
 
+# The 2x2 checkerboard: the one pattern at the image's Nyquist frequency along both axes, which a 2x2 average
+# pooling does not see.
+CHECKER = ((1.0, -1.0), (-1.0, 1.0))
+# The least dither energy a reference is taken as, so that a flat exemplar's term stays finite: the energy of a
+# checkerboard of amplitude 0.001 (a quarter of a level in 8 bits) in one channel.
+DITHER_FLOOR = 1e-6
+
+
+def dither_energy(image: Tensor, mask: Tensor | None = None) -> Tensor:
+    """The mean over the 2x2 blocks of `image` (C, H, W) of their squared response to CHECKER / 4 (the
+    amplitude of a one-pixel checkerboard), summed over the channels; with `mask` (H, W), over the blocks
+    wholly inside it (0 where there is none)."""
+    kernel = torch.tensor(CHECKER, dtype=image.dtype, device=image.device).div(4)
+    response = F.conv2d(image[:, None], kernel[None, None])[:, 0].pow(2).sum(0)  # (H - 1, W - 1)
+    if mask is None:
+        return response.mean()
+    blocks = mask[1:, 1:] & mask[:-1, :-1] & mask[1:, :-1] & mask[:-1, 1:]
+    return response[blocks.to(response.device)].mean() if bool(blocks.any()) else response.sum() * 0
+
+
+def dither_loss(energy: Tensor, reference: float) -> Tensor:
+    """max(0, energy / reference - 1): the dither energy beyond the exemplar's `reference`, relative to it."""
+    return F.relu(energy / max(reference, DITHER_FLOOR) - 1)
+
+
 def known_distance(known: Tensor, wrap: bool = False) -> Tensor:
     """The Euclidean distance of each pixel of `known` (H, W) to the nearest known pixel, on a torus with `wrap`;
     0 on known pixels, infinite everywhere when nothing is known."""

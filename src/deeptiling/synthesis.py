@@ -20,9 +20,9 @@ from .hardware import Compute
 from .initialization import mirror_source, noise_init, period_init, seam_init
 from .poisson import SEAM_WIDTH, seam_correction
 from .spectrum import MIN_PERIOD, spectrum_loss, spectrum_view
-from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, at_least_fp32, fade_in, feature_rows, gram_loss, gram_of_parts,
-                         histogram_loss, layer_position_weights, quantiles, reached, shift_mask, shifted_gram,
-                         window_target)
+from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, at_least_fp32, dither_energy, dither_loss, fade_in, feature_rows,
+                         gram_loss, gram_of_parts, histogram_loss, layer_position_weights, quantiles, reached,
+                         shift_mask, shifted_gram, window_target)
 
 LAYER_WEIGHTS = dict(zip(PAPER_LAYERS, PAPER_WEIGHTS))
 LBFGS_HISTORY = 50
@@ -109,6 +109,14 @@ class HistogramTerm:
     weight: float
 
 
+@dataclass(frozen=True)
+class DitherTerm:
+    """The dither term (`statistics.dither_loss`) of a stage: the exemplar's dither energy at that scale."""
+
+    reference: float  # `statistics.dither_energy` of the exemplar's (known) pixels at the stage's scale
+    weight: float
+
+
 def shift_masks(valid: Tensor, encoder: Encoder, wrap: bool = False) -> dict[tuple[str, tuple[int, int]], Tensor]:
     """For each of `SHIFTS` at each of `SHIFT_LAYERS`, the positions whose pair (`statistics.shift_mask`) lies
     in cells wholly inside the `valid` pixels (H, W); a shift with no such pair is left out. `wrap`: a torus."""
@@ -187,7 +195,7 @@ class Objective:
     def __init__(self, layout: Layout, targets: dict[str, Tensor], encoder: Encoder, compute: Compute,
                  region_weight: float = 0.0, spectrum: SpectrumTerm | None = None,
                  region_fade: float = 0.0, shift: ShiftTerm | None = None,
-                 histogram: HistogramTerm | None = None, window: bool = False):
+                 histogram: HistogramTerm | None = None, window: bool = False, dither: DitherTerm | None = None):
         self.layout = layout
         self.region_weight = region_weight
         # Departure (regular textures): Liu et al.'s spectrum term on the new tile, weighted by how regular
@@ -287,6 +295,13 @@ class Objective:
         if histogram is not None and histogram.weight > 0 and len(self.index):
             target = quantiles(histogram.sorted, len(self.index))  # the exemplar's, at the new pixels' count
             self.histogram = histogram.directions.to(device), target.to(device), histogram.weight
+        # Departure (the coloured speckle): where the Gram optimization blends two colours it dithers them, pixel
+        # by pixel, at every scale (a red cloud against pink smoke came out a red-cyan checkerboard at the
+        # coarsest stage, kept as rainbow speckle). A 2x2 average pooling does not see such a checkerboard, and
+        # the Gram matrices of relu1_1 ask only that both colours occur. This term penalizes the new pixels'
+        # checkerboard energy beyond the exemplar's. Off by default: on 256 px extends it cost gram 1.04x and swd
+        # 1.08x (medians) for little less speckle (docs/benchmarks.md, "The dither term").
+        self.dither = dither if dither is not None and dither.weight > 0 and len(self.index) else None
 
     def values(self, canvas: Tensor) -> Tensor:
         """The free variable of a canvas (C, H, W): its synthesized pixels' values, (C, n) in raster order.
@@ -349,6 +364,9 @@ class Objective:
         if self.histogram is not None:
             directions, target, weight = self.histogram
             loss = loss + weight * histogram_loss(free.clamp(0, 1), directions, target)
+        if self.dither is not None:
+            loss = loss + self.dither.weight * dither_loss(dither_energy(image, self.layout.synth),
+                                                           self.dither.reference)
         return loss + self.range_penalty(free)
 
 
@@ -369,12 +387,13 @@ def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator,
 
 def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, schedule: Schedule,
                options: Options, alpha: float, callback: Callback, seed: int, spectrum_at=None,
-               shift_at=None, histogram_at=None, lattice: np.ndarray | None = None) -> Tensor:
+               shift_at=None, histogram_at=None, lattice: np.ndarray | None = None, dither_at=None) -> Tensor:
     """Optimize `layout`'s synthesized pixels coarse to fine; returns the full-resolution canvas.
 
     `targets_at(scale)` gives the exemplar's Gram matrices at that downsampling factor, `spectrum_at(stage,
     scale)`, if given, the stage's `SpectrumTerm` or None, and `shift_at(scale)`, if given, the coarsest
-    stage's `ShiftTerm`, and `histogram_at(scale)`, if given, the stage's `HistogramTerm`. Stages whose canvas
+    stage's `ShiftTerm`, `histogram_at(scale)`, if given, the stage's `HistogramTerm`, and `dither_at(scale)`,
+    if given, its `DitherTerm`. Stages whose canvas
     would be smaller than the encoder's minimum are skipped. With `options.time_limit` the best canvas so far
     is kept when time runs out and upsampled to full resolution. `schedule.seam_correction` then applies the
     gradient-domain seam correction. `seed` seeds the init's noise. `lattice`, if given (the exemplar's
@@ -403,7 +422,8 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight,
                               None if spectrum_at is None else spectrum_at(stage, scale), schedule.region_fade,
                               None if shift_at is None or index else shift_at(scale),  # see SHIFT_LAYERS
-                              None if histogram_at is None else histogram_at(scale), schedule.window_target)
+                              None if histogram_at is None else histogram_at(scale), schedule.window_target,
+                              None if dither_at is None else dither_at(scale))
         values = objective.values(free.to(compute.device))
         if deadline is None or time.perf_counter() < deadline:
             values = _optimize(objective, values, schedule, iterations,
