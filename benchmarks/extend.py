@@ -168,6 +168,7 @@ def rescore(args) -> None:
         crop = centre_crop(path, args.size)
         side = crop.shape[0]
         session = deeptiling.Session(crop)
+        exemplar = deeptiling.from_array(crop).rgb()
         for direction in args.directions.split(","):
             off = deeptiling.load(REPO / "benchmarks" / "out" / f"{path.stem}_{direction}_fast_off.png")
             box = {"right": (0, 0), "down": (0, 0), "left": (off.width - side, 0), "up": (0, off.height - side)}
@@ -182,10 +183,10 @@ def rescore(args) -> None:
                 seconds = time.perf_counter() - start
                 on = off.pixels.copy()
                 on[~known.numpy()] = off.encode(fixed)[~known.numpy()]
-                e = evaluate(session, deeptiling.from_array(on), (x, y, side, side))
+                made = deeptiling.from_array(on)
+                e = evaluate(session, made, (x, y, side, side))
                 scored[u].append({"seam": e.seam_mean, "gram": e.gram, "swd": e.swd, "lbp": e.lbp,
-                                  "profile": tile_profile(deeptiling.from_array(on).rgb(), e.seams[0], direction,
-                                                          deeptiling.from_array(crop).rgb())})
+                                  "profile": tile_profile(made.rgb(), e.seams[0], direction, exemplar)})
                 if u == widths[0]:
                     r.update({"fix_seconds": seconds, "seam_on": e.seam_mean, "gram_on": e.gram, "swd_on": e.swd,
                               "lbp_on": e.lbp})

@@ -10,7 +10,7 @@ from conftest import TINY, stripes
 from deeptiling import ExtendSpec, Options, Session
 from deeptiling.config import PRESETS
 from deeptiling.layouts import extend_layout
-from deeptiling.statistics import DITHER_FLOOR, dither_energy, dither_loss
+from deeptiling.statistics import DITHER_FLOOR, dither_energy, dither_loss, whole_blocks
 from deeptiling.synthesis import DitherTerm, Layout, Objective
 
 
@@ -30,11 +30,11 @@ def test_the_energy_by_hand():
     assert float(dither_energy(image)) == pytest.approx((21 * 0.01 + 7 * 0.0025) / 49)
     left = torch.zeros(8, 8, dtype=torch.bool)
     left[:, :4] = True
-    assert float(dither_energy(image, left)) == pytest.approx(0.01)  # the blocks wholly inside the mask only
-    assert float(dither_energy(image, ~left)) == 0.0
+    assert float(dither_energy(image, whole_blocks(left))) == pytest.approx(0.01)  # the blocks wholly inside the mask only
+    assert float(dither_energy(image, whole_blocks(~left))) == 0.0
     single = torch.zeros(8, 8, dtype=torch.bool)
     single[2, 2] = True
-    assert float(dither_energy(image, single)) == 0.0  # no whole block: nothing to measure
+    assert float(dither_energy(image, whole_blocks(single))) == 0.0  # no whole block: nothing to measure
 
 
 def test_the_loss_is_the_energy_beyond_the_reference_relative_to_it():
@@ -77,7 +77,7 @@ def test_a_fill_s_reference_is_that_of_the_known_pixels(encoder):
     known = np.ones((48, 48), bool)
     known[:, 24:] = False
     session = Session(stripes(), TINY, encoder=encoder, known=known)
-    expected = dither_energy(session.exemplar, torch.from_numpy(known))
+    expected = dither_energy(session.exemplar, whole_blocks(torch.from_numpy(known)))
     assert session._dither(1).reference == pytest.approx(float(expected))
 
 

@@ -22,7 +22,7 @@ from .hardware import available_memory, resolve
 from .initialization import paper_alpha
 from .layouts import Box, Placement, extend_layout, tileable_layout
 from .statistics import (dither_energy, feature_rows, gram, gram_loss, histogram_directions, layer_position_weights,
-                         reached, shifted_gram)
+                         reached, shifted_gram, whole_blocks)
 from .metrics import centre_crop
 from .spectrum import SPECTRUM_WEIGHT, lattice, modulus, regular_weight, spectrum_view
 from .synthesis import (LAYER_WEIGHTS, REGION_FADE, SHIFT_LAYERS, DitherTerm, HistogramTerm, Layout, ShiftTerm,
@@ -228,7 +228,8 @@ class Session:
     def _dither(self, scale: int) -> DitherTerm:
         """The dither term at downsampling factor `scale`: the exemplar's (known) pixels' dither energy there."""
         exemplar, known = self._exemplar_at(scale)
-        return DitherTerm(float(dither_energy(exemplar, known)), self.schedule.dither_weight)
+        blocks = None if known is None else whole_blocks(known)
+        return DitherTerm(float(dither_energy(exemplar, blocks)), self.schedule.dither_weight)
 
     def _spectrum(self, stage: Layout, scale: int) -> SpectrumTerm | None:
         """The spectrum term of a stage whose new pixels fill a box no larger than the exemplar at that scale:

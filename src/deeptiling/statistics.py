@@ -159,16 +159,21 @@ CHECKER = ((1.0, -1.0), (-1.0, 1.0))
 DITHER_FLOOR = 1e-6
 
 
-def dither_energy(image: Tensor, mask: Tensor | None = None) -> Tensor:
+def whole_blocks(mask: Tensor) -> Tensor:
+    """(H - 1, W - 1) bool: the 2x2 blocks of pixels wholly inside `mask` (H, W), as `dither_energy` takes them."""
+    return mask[1:, 1:] & mask[:-1, :-1] & mask[1:, :-1] & mask[:-1, 1:]
+
+
+def dither_energy(image: Tensor, blocks: Tensor | None = None) -> Tensor:
     """The mean over the 2x2 blocks of `image` (C, H, W) of their squared response to CHECKER / 4 (the
-    amplitude of a one-pixel checkerboard), summed over the channels; with `mask` (H, W), over the blocks
-    wholly inside it (0 where there is none)."""
+    amplitude of a one-pixel checkerboard), summed over the channels; with `blocks` (`whole_blocks` of a mask),
+    over those alone (0 where there is none). No device sync: synthesis calls it at every evaluation."""
     kernel = torch.tensor(CHECKER, dtype=image.dtype, device=image.device).div(4)
     response = F.conv2d(image[:, None], kernel[None, None])[:, 0].pow(2).sum(0)  # (H - 1, W - 1)
-    if mask is None:
+    if blocks is None:
         return response.mean()
-    blocks = mask[1:, 1:] & mask[:-1, :-1] & mask[1:, :-1] & mask[:-1, 1:]
-    return response[blocks.to(response.device)].mean() if bool(blocks.any()) else response.sum() * 0
+    weights = blocks.to(device=response.device, dtype=response.dtype)
+    return (response * weights).sum() / weights.sum().clamp_min(1)
 
 
 def dither_loss(energy: Tensor, reference: float) -> Tensor:

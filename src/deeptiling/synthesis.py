@@ -22,7 +22,7 @@ from .poisson import SEAM_WIDTH, seam_correction
 from .spectrum import MIN_PERIOD, spectrum_loss, spectrum_view
 from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, at_least_fp32, dither_energy, dither_loss, fade_in, feature_rows,
                          gram_loss, gram_of_parts, histogram_loss, layer_position_weights, quantiles, reached,
-                         shift_mask, shifted_gram, window_target)
+                         shift_mask, shifted_gram, whole_blocks, window_target)
 
 LAYER_WEIGHTS = dict(zip(PAPER_LAYERS, PAPER_WEIGHTS))
 LBFGS_HISTORY = 50
@@ -301,7 +301,8 @@ class Objective:
         # the Gram matrices of relu1_1 ask only that both colours occur. This term penalizes the new pixels'
         # checkerboard energy beyond the exemplar's. Off by default: on 256 px extends it cost gram 1.04x and swd
         # 1.08x (medians) for little less speckle (docs/benchmarks.md, "The dither term").
-        self.dither = dither if dither is not None and dither.weight > 0 and len(self.index) else None
+        blocks = whole_blocks(layout.synth) if dither is not None and dither.weight > 0 else None
+        self.dither = (dither, blocks.to(device)) if blocks is not None and bool(blocks.any()) else None
 
     def values(self, canvas: Tensor) -> Tensor:
         """The free variable of a canvas (C, H, W): its synthesized pixels' values, (C, n) in raster order.
@@ -365,8 +366,8 @@ class Objective:
             directions, target, weight = self.histogram
             loss = loss + weight * histogram_loss(free.clamp(0, 1), directions, target)
         if self.dither is not None:
-            loss = loss + self.dither.weight * dither_loss(dither_energy(image, self.layout.synth),
-                                                           self.dither.reference)
+            term, blocks = self.dither
+            loss = loss + term.weight * dither_loss(dither_energy(image, blocks), term.reference)
         return loss + self.range_penalty(free)
 
 
