@@ -1,22 +1,29 @@
 """Tileable textures against extend tiles: do four copies meet without a seam, at an extend tile's quality?
 
-    .venv/bin/python benchmarks/tileable.py ../shared/textures [--size 256] [--preset fast] [--out DIR]
+    .venv/bin/python benchmarks/tileable.py ../shared/textures [--size 256] [--preset fast] [--out DIR] \
+        [--baseline WORKTREE] [--only NAME[,NAME...]]
 
-For each shared texture (a centre crop of SIZE, alpha dropped): `Session.tileable` with the default --keep, laid
-out 2 x 2 and scored with `evaluate` on the two wrap seams (the band's worst pair, as everywhere), and
-`Session.extend` to the right, scored as usual. The table gives both seams, the tileable band's gram, swd and
-lbp over the extend tile's (goal: seams <= 1.2, ratios <= 1.5), the band's `detail`, and costs in reference
-evaluations. Beside the seams, what the exemplar's own interior scores on the same band measure: the median
-over every vertical (horizontal) cut of it of the score a seam there gets. The band's worst of seven pairs, each
-a mean along one line, is above 1 even inside a photo, the more so the more its columns differ (a row of
-discs). The 2 x 2 pictures are written to --out for looking at.
+For each shared texture (a centre crop of SIZE, alpha dropped): `deeptiling tileable` with the default --keep,
+in its own process, laid out 2 x 2 and scored with `evaluate` on the two wrap seams (the band's worst pair, as
+everywhere), and `Session.extend` to the right, scored as usual. The table gives both seams, the tileable band's
+gram, swd and lbp over the extend tile's (goal: seams <= 1.2, ratios <= 1.5), its gram and swd over those of the
+input's own pixels in the same band (what the border the band replaces scores: a band is a strip of the
+texture, not a whole one, and may hold other colours than the whole), the band's `detail`, and costs in
+reference evaluations. Beside the seams, what the exemplar's own interior scores on the same band measure: the
+median over every vertical (horizontal) cut of it of the score a seam there gets. The band's worst of seven
+pairs, each a mean along one line, is above 1 even inside a photo, the more so the more its columns differ (a
+row of discs). With --baseline (a checkout of the previous main) both codes make each tileable texture, one
+after the other, and both are scored here; the extend tile is this checkout's. The 2 x 2 pictures are written
+to --out for looking at.
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -24,6 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from common import centre_crop, reference_seconds, table, textures  # noqa: E402
+from speed import REPO, deeptiling_cmd, timed  # noqa: E402
 
 
 def interior_band(rgb, orientation: str) -> float:
@@ -42,58 +50,85 @@ def main() -> None:
     parser.add_argument("folder")
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--preset", default="fast")
+    parser.add_argument("--baseline", type=Path, help="a checkout of the previous main, run side by side")
+    parser.add_argument("--only", help="these textures only (names without suffix, comma-separated)")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "out" / "tileable")
     args = parser.parse_args()
 
     import deeptiling
     from deeptiling import ExtendSpec, Options, Session
-    from deeptiling.config import TileableSpec
     from deeptiling.encoder import Encoder
     from deeptiling.evaluation import evaluate
     from deeptiling.metrics import wrap_seams
     from deeptiling.weights import load_weights
 
     args.out.mkdir(parents=True, exist_ok=True)
+    versions = {"new": REPO / "src"} if args.baseline is None else {"old": args.baseline / "src", "new": REPO / "src"}
     unit = reference_seconds()
     print(f"reference evaluation: {unit:.3f} s\n")
     encoder = Encoder(load_weights("normalized"))
-    rows, ratios = [], {key: [] for key in ("seam", "seam / interior", "gram", "swd", "lbp", "detail",
-                                            "cost tileable", "cost extend")}
-    for path in textures(args.folder):
-        crop = centre_crop(path, args.size)
-        side = crop.shape[0]
-        session = Session(crop, Options(preset=args.preset), encoder=encoder)
-        start = time.perf_counter()
-        tiled = session.tileable(TileableSpec())
-        tiled_seconds = time.perf_counter() - start
-        start = time.perf_counter()
-        extended = session.extend(ExtendSpec("right"))
-        extend_seconds = time.perf_counter() - start
-        four = np.tile(tiled.pixels, (2, 2, 1))
-        deeptiling.save(four, args.out / f"{path.stem}_2x2.png")
-        t = evaluate(session, deeptiling.from_array(four), tiled.original,
-                     synthesized=np.tile(tiled.synthesized, (2, 2)), seams=wrap_seams(side, side))
-        e = evaluate(session, deeptiling.from_array(extended.pixels), extended.original,
-                     synthesized=extended.synthesized)
-        seams = [s.score for s in t.seams]
-        interior = [interior_band(session.exemplar, s.orientation) for s in t.seams]
-        ratio = {"gram": t.gram / e.gram, "swd": t.swd / e.swd, "lbp": t.lbp / e.lbp}
-        ratios["seam"].append(max(seams))
-        ratios["seam / interior"].append(max(a / b for a, b in zip(seams, interior)))
-        ratios["detail"].append(t.detail)
-        for k, v in ratio.items():
-            ratios[k].append(v)
-        ratios["cost tileable"].append(tiled_seconds / unit)
-        ratios["cost extend"].append(extend_seconds / unit)
-        rows.append([path.stem, f"{seams[0]:.2f}", f"{seams[1]:.2f}", f"{interior[0]:.2f}", f"{interior[1]:.2f}",
-                     f"{e.seam_worst:.2f}", f"{ratio['gram']:.2f}", f"{ratio['swd']:.2f}", f"{ratio['lbp']:.2f}",
-                     f"{t.detail:.2f}", f"{tiled_seconds / unit:.0f}", f"{extend_seconds / unit:.0f}"])
-    table(["texture", "wrap seam, vertical", "wrap seam, horizontal", "interior, vertical", "interior, horizontal",
-           "extend seam (worst)", "gram / extend's", "swd / extend's", "lbp / extend's", "detail (tileable)",
-           "cost tileable", "cost extend"], rows)
+    rows = []
+    ratios = {name: {key: [] for key in ("seam", "seam / interior", "gram", "swd", "lbp", "gram / input's",
+                                         "swd / input's", "detail", "cost tileable", "cost extend")}
+              for name in versions}
+    work = Path(tempfile.mkdtemp(prefix="deeptiling-tileable-"))
+    paths = [p for p in textures(args.folder) if args.only is None or p.stem in args.only.split(",")]
+    try:
+        for path in paths:
+            crop = centre_crop(path, args.size)
+            side = crop.shape[0]
+            source = work / f"{path.stem}.png"
+            deeptiling.save(crop, source)
+            session = Session(crop, Options(preset=args.preset), encoder=encoder)
+            start = time.perf_counter()
+            extended = session.extend(ExtendSpec("right"))
+            extend_seconds = time.perf_counter() - start
+            e = evaluate(session, deeptiling.from_array(extended.pixels), extended.original,
+                         synthesized=extended.synthesized)
+            own = evaluate(session, deeptiling.from_array(crop), (0, 0, side, side), synthesized=band(session),
+                           seams=[])  # the input's own pixels in the band, scored as the band is
+            for name, src in versions.items():
+                out = args.out / f"{path.stem}_{name}.png"
+                seconds, _ = timed(*deeptiling_cmd(src, ["tileable", str(source), "-o", str(out), "-q",
+                                                         "--preset", args.preset]))
+                tiled = deeptiling.load(out).pixels
+                four = np.tile(tiled, (2, 2, 1))
+                deeptiling.save(four, args.out / f"{path.stem}_{name}_2x2.png")
+                t = evaluate(session, deeptiling.from_array(four), (0, 0, side, side),
+                             synthesized=np.tile(band(session), (2, 2)), seams=wrap_seams(side, side))
+                seams = [s.score for s in t.seams]
+                interior = [interior_band(session.exemplar, s.orientation) for s in t.seams]
+                ratio = {"gram": t.gram / e.gram, "swd": t.swd / e.swd, "lbp": t.lbp / e.lbp,
+                         "gram / input's": t.gram / own.gram, "swd / input's": t.swd / own.swd}
+                measured = ratios[name]
+                measured["seam"].append(max(seams))
+                measured["seam / interior"].append(max(a / b for a, b in zip(seams, interior)))
+                measured["detail"].append(t.detail)
+                for k, v in ratio.items():
+                    measured[k].append(v)
+                measured["cost tileable"].append(seconds / unit)
+                measured["cost extend"].append(extend_seconds / unit)
+                scores = (*seams, *interior, e.seam_worst, *ratio.values(), t.detail)
+                rows.append([path.stem, name, *(f"{v:.2f}" for v in scores), f"{seconds / unit:.0f}",
+                             f"{extend_seconds / unit:.0f}"])
+            print(f"{path.name} done", file=sys.stderr, flush=True)
+    finally:
+        shutil.rmtree(work)
+    table(["texture", "code", "wrap seam, vertical", "wrap seam, horizontal", "interior, vertical",
+           "interior, horizontal", "extend seam (worst)", "gram / extend's", "swd / extend's", "lbp / extend's",
+           "gram / input band's", "swd / input band's", "detail (tileable)", "cost tileable", "cost extend"], rows)
     print()
-    table(["measure", "median", "worst"],
-          [[k, f"{statistics.median(v):.2f}", f"{max(v):.2f}"] for k, v in ratios.items()])
+    table(["code", "measure", "median", "worst"],
+          [[name, k, f"{statistics.median(v):.2f}", f"{max(v):.2f}"]
+           for name, measured in ratios.items() for k, v in measured.items()])
+
+
+def band(session) -> np.ndarray:
+    """(H, W) bool: the pixels a default tileable texture of `session`'s exemplar synthesizes."""
+    from deeptiling.config import TileableSpec
+    from deeptiling.layouts import tileable_layout
+
+    return tileable_layout(session.exemplar, TileableSpec()).layout.synth.numpy()
 
 
 if __name__ == "__main__":

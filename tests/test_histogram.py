@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import TINY, stripes
-from deeptiling import DeeptilingError, ExtendSpec, Options, Session
-from deeptiling.config import PRESETS, Schedule
+from conftest import TINY, record_schedules, stripes
+from deeptiling import DeeptilingError, ExtendSpec, Options, Session, from_array
+from deeptiling.config import PRESETS, GrowSpec, Schedule, TileableSpec, WangSpec
 from deeptiling.layouts import extend_layout
 from deeptiling.statistics import histogram_directions, histogram_loss, quantiles
 from deeptiling.synthesis import HistogramTerm, Layout, Objective
@@ -41,6 +41,75 @@ def test_the_loss_compares_sorted_projections_whatever_the_pixels_order():
     two = torch.tensor([[0.0, 1.0, 2.0], [1.0, 2.0, 3.0]])
     diagonal = torch.tensor([[1.0, 1.0]]) / 2 ** 0.5
     assert float(histogram_loss(two, diagonal, torch.tensor([[1.0, 3.0, 5.0]]) / 2 ** 0.5)) == pytest.approx(0)
+
+
+def test_with_fixed_pixels_the_loss_is_the_merged_pixels_distance_per_moving_pixel():
+    axis = torch.tensor([[1.0]])
+    target = torch.tensor([[0.0, 1.0]])  # the exemplar: one black pixel and one white
+    # The known pixel is black: it takes the black quantile, and the free one is pulled to white.
+    free = torch.tensor([[0.2]], requires_grad=True)
+    loss = histogram_loss(free, axis, target, fixed=torch.tensor([[0.0]]))
+    assert float(loss.detach()) == pytest.approx(0.8 ** 2)  # sorted (0, 0.2) against (0, 1), over 1 pixel
+    loss.backward()
+    assert torch.allclose(free.grad, torch.tensor([[2 * (0.2 - 1.0)]]))
+    # Where the known pixel sorts after the free one, it is scored too, but only the free one moves.
+    free = torch.tensor([[0.1]], requires_grad=True)
+    loss = histogram_loss(free, axis, target, fixed=torch.tensor([[0.9]]))
+    assert float(loss.detach()) == pytest.approx(0.1 ** 2 + 0.1 ** 2)
+    loss.backward()
+    assert torch.allclose(free.grad, torch.tensor([[2 * 0.1]]))
+    # Without the known pixel, the free one alone is matched to the exemplar's median.
+    assert float(histogram_loss(torch.tensor([[0.2]]), axis, torch.tensor([[0.5]]))) == pytest.approx(0.3 ** 2)
+
+
+def test_a_merged_histogram_pulls_the_new_pixels_to_the_colours_the_known_ones_lack(encoder):
+    # The exemplar is half black, half white; the known half of the canvas is black, the new half mid-grey.
+    exemplar = np.zeros((48, 48, 3), np.uint8)
+    exemplar[:, 24:] = 255
+    session = Session(exemplar, dataclasses.replace(TINY, shift_weight=0.0), encoder=encoder)
+    known = torch.zeros(48, 48, dtype=torch.bool)
+    known[:, :24] = True
+    canvas = torch.where(known, torch.zeros(3, 48, 48), torch.full((3, 48, 48), 0.5))
+    layout = Layout(canvas, known, ~known, wrap=True)
+    term = session._histogram(1)
+    directions = histogram_directions(3)
+
+    def objective(merged: bool) -> Objective:
+        return Objective(layout, session.targets(1), session.encoder, session.compute, histogram=term,
+                         merged_histogram=merged)
+
+    merged, alone = objective(True), objective(False)
+    values = merged.values(canvas)
+    fixed = directions @ canvas[:, known]
+    # The target has a quantile for every pixel, known or new; the black half is the known pixels'.
+    expected = float(histogram_loss(values, directions, quantiles(term.sorted, 48 * 48), fixed))
+    without = Objective(layout, session.targets(1), session.encoder, session.compute)
+    assert float(merged(values) - without(values)) == pytest.approx(expected, rel=1e-4)
+    white = directions.sum(1, keepdim=True)  # a white pixel's projections; black's are 0
+    assert expected == pytest.approx(float((white / 2).pow(2).mean()), rel=1e-3)  # each new pixel half-way to white
+
+    def pull(objective: Objective) -> float:  # the new pixels' mean step down the term's gradient, times their count
+        free = values.clone().requires_grad_(True)
+        directions, target, _, fixed = objective.histogram
+        histogram_loss(free, directions, target, fixed).backward()
+        return float(-free.grad.mean() * free.shape[1])
+    assert pull(merged) > 0.1  # towards white, the exemplar's half that the known pixels lack
+    assert abs(pull(alone)) < 0.01 * pull(merged)  # alone, mid-grey is already the middle of black and white
+
+
+def test_closed_layouts_match_the_merged_histogram_and_the_others_the_new_pixels(encoder, monkeypatch):
+    seen = record_schedules(monkeypatch, "merged_histogram")
+    image = stripes(64, 64)
+    Session(image, TINY, encoder=encoder).tileable(TileableSpec())
+    Session(image, TINY, encoder=encoder).wang(WangSpec(tile=(64, 64)))
+    assert len(seen) > 2 and set(seen) == {True}
+    seen.clear()
+    Session(image, TINY, encoder=encoder).extend(ExtendSpec())
+    Session(image, TINY, encoder=encoder).grow(GrowSpec((128, 64)))
+    missing = np.zeros((64, 64), bool)
+    missing[16:48, 16:48] = True
+    Session(image, TINY, encoder=encoder).fill(from_array(image), missing)
+    assert len(seen) > 2 and set(seen) == {False}
 
 
 def test_the_objective_adds_the_weighted_histogram_loss_of_the_new_pixels(encoder):

@@ -56,6 +56,8 @@ class Schedule:
     window_target: bool = option(False, "the merged term's target is the window's (`statistics.window_target`: "
                                         "grow and fill windows) instead of the exemplar's Gram matrices (eq. 2)")
     histogram_weight: float = option(1.0, "weight of matching the new pixels' colour histogram (0: the paper's)")
+    merged_histogram: bool = option(False, "that histogram is the known and new pixels' together (closed "
+                                           "layouts: tileable bands, Wang tiles) instead of the new pixels' alone")
     dither_weight: float = option(0.0, "weight of the penalty on the new pixels' one-pixel checkerboard dither "
                                        "beyond the exemplar's (0: off, the paper's)")
     shift_weight: float = option(10.0, "weight of the shifted Gram matrices for a regular exemplar, times how "

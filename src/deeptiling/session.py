@@ -165,10 +165,11 @@ class Session:
         """Run the configured optimization on any layout; `extent` is the paper's c for the seam init.
         `seed` seeds the init's noise (default: the options' seed). `closed`: the new pixels are a large part
         of the window and surrounded by known ones (a tileable band, a Wang tile's interior); the region term
-        is then off unless --region-weight sets it, and init auto is the seam init (the period init copied
-        the same known edges into every Wang interior: the set's tiles came out alike). `tiled`: the window of
-        a grow or fill tile, where the region term fades in from the known pixels (`synthesis.REGION_FADE`) and,
-        unless `closed` (a Wang interior), the merged term's target is the window's (`statistics.window_target`).
+        is then off unless --region-weight sets it, the histogram term is the merged pixels' (`Objective`), and
+        init auto is the seam init (the period init copied the same known edges into every Wang interior: the
+        set's tiles came out alike). `tiled`: the window of a grow or fill tile, where the region term fades in
+        from the known pixels (`synthesis.REGION_FADE`) and, unless `closed` (a Wang interior), the merged
+        term's target is the window's (`statistics.window_target`).
 
         Departure, measured: in such layouts the region term makes the new pixels beside the known ones an
         outlier line (a Wang interior of embark_1: neighbouring-column steps of 11.2 two pixels inside the
@@ -179,8 +180,10 @@ class Session:
         stages = [(s, n) for s, n in zip(self.schedule.scales, self.schedule.iterations) if self._usable(s)]
         schedule = dataclasses.replace(self.schedule, scales=tuple(s for s, _ in stages),
                                        iterations=tuple(n for _, n in stages))
-        if closed and self.options.region_weight is None:
-            schedule = dataclasses.replace(schedule, region_weight=0.0)
+        if closed:
+            schedule = dataclasses.replace(schedule, merged_histogram=True)
+            if self.options.region_weight is None:
+                schedule = dataclasses.replace(schedule, region_weight=0.0)
         if tiled:
             schedule = dataclasses.replace(schedule, region_fade=REGION_FADE, window_target=not closed)
         try:

@@ -141,14 +141,21 @@ def quantiles(sorted_values: Tensor, count: int) -> Tensor:
     return F.interpolate(sorted_values[None], size=count, mode="linear", align_corners=True)[0]
 
 
-def histogram_loss(values: Tensor, directions: Tensor, target: Tensor) -> Tensor:
+def histogram_loss(values: Tensor, directions: Tensor, target: Tensor, fixed: Tensor | None = None) -> Tensor:
     """The sliced 1-D Wasserstein-2 distance between the pixels `values` (C, n) and the exemplar's, whose
     projections on `directions` (D, C) have the sorted quantiles `target` (D, n): the mean squared difference
     of the sorted projections (Heitz et al. 2021, "A sliced Wasserstein loss for neural texture synthesis",
     here on the pixels rather than on features). A histogram loss as Risser, Wilmot and Barnes (2017) add to
     Gram matrices, which pin neither a texture's mean nor its spread, so that regions drift to flat or
-    saturated colours."""
-    return ((directions @ values).sort(1).values - target).pow(2).mean()
+    saturated colours.
+
+    With `fixed` (D, m), the projections of pixels that do not move (the known ones), it is the distance of
+    the merged n + m pixels, as eq. (2) takes the merged image's Gram matrices: `target` then has n + m
+    quantiles, and the sum is over all of them but still divided by D n, so that a moving pixel is pulled as
+    hard as without them."""
+    projected = directions @ values
+    merged = projected if fixed is None else torch.cat([projected, fixed], 1)
+    return (merged.sort(1).values - target).pow(2).sum() / projected.numel()
 
 
 # The 2x2 checkerboard: the one pattern at the image's Nyquist frequency along both axes, which a 2x2 average

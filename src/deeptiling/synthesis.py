@@ -195,7 +195,8 @@ class Objective:
     def __init__(self, layout: Layout, targets: dict[str, Tensor], encoder: Encoder, compute: Compute,
                  region_weight: float = 0.0, spectrum: SpectrumTerm | None = None,
                  region_fade: float = 0.0, shift: ShiftTerm | None = None,
-                 histogram: HistogramTerm | None = None, window: bool = False, dither: DitherTerm | None = None):
+                 histogram: HistogramTerm | None = None, window: bool = False, dither: DitherTerm | None = None,
+                 merged_histogram: bool = False):
         self.layout = layout
         self.region_weight = region_weight
         # Departure (regular textures): Liu et al.'s spectrum term on the new tile, weighted by how regular
@@ -291,10 +292,21 @@ class Objective:
         # colour (a constructed grid's new cells went white: 5th and 95th percentiles 0 and 255 against the
         # exemplar's 32 and 219). Measured on the ten shared textures (docs/benchmarks.md, "The histogram
         # term"): median swd 0.65x, gram 1.00x, lbp 0.92x, band seam 0.92x.
+        #
+        # Departure (tileable textures): with `merged_histogram` the histogram is the merged pixels' (known and
+        # new), as eq. (2)'s Gram matrices are. A tileable band is the border of the exemplar, which may hold
+        # other colours than its centre (embark_5's discs are clustered in its middle): matched alone to the
+        # whole exemplar's histogram, the band was made to hold the discs' share of purple and orange without
+        # room for a disc, and dithered it into rainbow speckle (docs/benchmarks.md, "The tileable band's
+        # histogram").
         self.histogram = None
         if histogram is not None and histogram.weight > 0 and len(self.index):
-            target = quantiles(histogram.sorted, len(self.index))  # the exemplar's, at the new pixels' count
-            self.histogram = histogram.directions.to(device), target.to(device), histogram.weight
+            directions = histogram.directions
+            fixed = directions @ layout.canvas[:, layout.known] if merged_histogram else None
+            count = len(self.index) + (0 if fixed is None else fixed.shape[1])
+            target = quantiles(histogram.sorted, count)  # the exemplar's, at the scored pixels' count
+            self.histogram = (directions.to(device), target.to(device), histogram.weight,
+                              None if fixed is None else fixed.to(device))
         # Departure (the coloured speckle): where the Gram optimization blends two colours it dithers them, pixel
         # by pixel, at every scale (a red cloud against pink smoke came out a red-cyan checkerboard at the
         # coarsest stage, kept as rainbow speckle). A 2x2 average pooling does not see such a checkerboard, and
@@ -363,8 +375,8 @@ class Objective:
                      for by0, by1, bx0, bx1 in self.spectrum.boxes]
             loss = loss + self.spectrum.weight * torch.stack(terms).mean()
         if self.histogram is not None:
-            directions, target, weight = self.histogram
-            loss = loss + weight * histogram_loss(free.clamp(0, 1), directions, target)
+            directions, target, weight, fixed = self.histogram
+            loss = loss + weight * histogram_loss(free.clamp(0, 1), directions, target, fixed)
         if self.dither is not None:
             term, blocks = self.dither
             loss = loss + term.weight * dither_loss(dither_energy(image, blocks), term.reference)
@@ -424,7 +436,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
                               None if spectrum_at is None else spectrum_at(stage, scale), schedule.region_fade,
                               None if shift_at is None or index else shift_at(scale),  # see SHIFT_LAYERS
                               None if histogram_at is None else histogram_at(scale), schedule.window_target,
-                              None if dither_at is None else dither_at(scale))
+                              None if dither_at is None else dither_at(scale), schedule.merged_histogram)
         values = objective.values(free.to(compute.device))
         if deadline is None or time.perf_counter() < deadline:
             values = _optimize(objective, values, schedule, iterations,
