@@ -85,8 +85,10 @@ def main() -> None:
             extend_seconds = time.perf_counter() - start
             e = evaluate(session, deeptiling.from_array(extended.pixels), extended.original,
                          synthesized=extended.synthesized)
-            own = evaluate(session, deeptiling.from_array(crop), (0, 0, side, side), synthesized=band(session),
+            synthesized, wrap = band(session), wrap_seams(side, side)
+            own = evaluate(session, deeptiling.from_array(crop), (0, 0, side, side), synthesized=synthesized,
                            seams=[])  # the input's own pixels in the band, scored as the band is
+            interior = [interior_band(session.exemplar, s.orientation) for s in wrap]
             for name, src in versions.items():
                 out = args.out / f"{path.stem}_{name}.png"
                 seconds, _ = timed(*deeptiling_cmd(src, ["tileable", str(source), "-o", str(out), "-q",
@@ -95,9 +97,8 @@ def main() -> None:
                 four = np.tile(tiled, (2, 2, 1))
                 deeptiling.save(four, args.out / f"{path.stem}_{name}_2x2.png")
                 t = evaluate(session, deeptiling.from_array(four), (0, 0, side, side),
-                             synthesized=np.tile(band(session), (2, 2)), seams=wrap_seams(side, side))
+                             synthesized=np.tile(synthesized, (2, 2)), seams=wrap)
                 seams = [s.score for s in t.seams]
-                interior = [interior_band(session.exemplar, s.orientation) for s in t.seams]
                 ratio = {"gram": t.gram / e.gram, "swd": t.swd / e.swd, "lbp": t.lbp / e.lbp,
                          "gram / input's": t.gram / own.gram, "swd / input's": t.swd / own.swd}
                 measured = ratios[name]
