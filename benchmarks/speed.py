@@ -1,7 +1,7 @@
 """Speed in network evaluations, old code against new and the patch-based peer, side by side in one run.
 
     .venv/bin/python benchmarks/speed.py --baseline /path/to/worktree-of-previous-main [--peer] [--grow 2] \
-        [--presets fast,draft]
+        [--presets fast,draft] [--variant 'NAME=EXTEND FLAGS' ...]
 
 The unit is one reference evaluation: a plain `nn.Sequential` of VGG19's convolutions (reflect padding), ReLUs
 and 2x2 average pooling up to pool4, forward and backward of the pool4 output, at 256x512, bf16 autocast and
@@ -113,6 +113,9 @@ def main() -> None:
     parser.add_argument("--grow", type=int, default=0, metavar="N", help="grow tiles on the first N textures")
     parser.add_argument("--presets", default="fast", help="the new code's presets, comma-separated (the old code "
                                                           "runs its default)")
+    parser.add_argument("--variant", action="append", default=[], metavar="NAME=FLAGS",
+                        help="also run the new code with these extend flags (e.g. 'i24=--iterations 120,80,24'), "
+                             "named new-NAME; repeatable")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "speed")
     args = parser.parse_args()
 
@@ -122,6 +125,11 @@ def main() -> None:
     versions = {"old": (args.baseline / "src", [])}
     for preset in args.presets.split(","):
         versions[f"new-{preset}"] = (REPO / "src", ["--preset", preset])
+    for variant in args.variant:
+        name, sep, flags = variant.partition("=")
+        if not sep or not name:
+            parser.error(f"--variant: got {variant!r}, expected NAME=FLAGS")
+        versions[f"new-{name}"] = (REPO / "src", flags.split())
     growers = list(versions)[:2]
     args.out.mkdir(parents=True, exist_ok=True)
     for src, _ in versions.values():
