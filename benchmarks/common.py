@@ -32,6 +32,16 @@ def centre_crop(path: Path, size: int):
     return np.ascontiguousarray(pixels[top: top + side, left: left + side, :3 if pixels.shape[2] >= 3 else 1])
 
 
+def variant(text: str) -> tuple[str, list[str]]:
+    """A `--variant` argument, NAME=FLAGS, as (NAME, the flags split on spaces); argparse's type for it."""
+    import argparse
+
+    name, sep, flags = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"got {text!r}, expected NAME=FLAGS")
+    return name, flags.split()
+
+
 def table(header: list[str], rows: list[list[str]]) -> None:
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))

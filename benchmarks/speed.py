@@ -32,7 +32,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import centre_crop, reference_seconds, table, textures
+from common import centre_crop, reference_seconds, table, textures, variant
 
 REPO = Path(__file__).resolve().parents[1]
 METRICS = ("seconds", "cost", "rss_mb", "gram", "swd", "lbp", "seam", "at_seam")
@@ -113,7 +113,7 @@ def main() -> None:
     parser.add_argument("--grow", type=int, default=0, metavar="N", help="grow tiles on the first N textures")
     parser.add_argument("--presets", default="fast", help="the new code's presets, comma-separated (the old code "
                                                           "runs its default)")
-    parser.add_argument("--variant", action="append", default=[], metavar="NAME=FLAGS",
+    parser.add_argument("--variant", action="append", default=[], metavar="NAME=FLAGS", type=variant,
                         help="also run the new code with these extend flags (e.g. 'i24=--iterations 120,80,24'), "
                              "named new-NAME; repeatable")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "speed")
@@ -125,11 +125,8 @@ def main() -> None:
     versions = {"old": (args.baseline / "src", [])}
     for preset in args.presets.split(","):
         versions[f"new-{preset}"] = (REPO / "src", ["--preset", preset])
-    for variant in args.variant:
-        name, sep, flags = variant.partition("=")
-        if not sep or not name:
-            parser.error(f"--variant: got {variant!r}, expected NAME=FLAGS")
-        versions[f"new-{name}"] = (REPO / "src", flags.split())
+    for name, flags in args.variant:
+        versions[f"new-{name}"] = (REPO / "src", flags)
     growers = list(versions)[:2]
     args.out.mkdir(parents=True, exist_ok=True)
     for src, _ in versions.values():

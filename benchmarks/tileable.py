@@ -1,7 +1,7 @@
 """Tileable textures against extend tiles: do four copies meet without a seam, at an extend tile's quality?
 
     .venv/bin/python benchmarks/tileable.py ../shared/textures [--size 256] [--preset fast] [--out DIR] \
-        [--baseline WORKTREE] [--only NAME[,NAME...]]
+        [--baseline WORKTREE] [--only NAME[,NAME...]] [--variant 'NAME=TILEABLE FLAGS' ...]
 
 For each shared texture (a centre crop of SIZE, alpha dropped): `deeptiling tileable` with the default --keep,
 in its own process, laid out 2 x 2 and scored with `evaluate` on the two wrap seams (the band's worst pair, as
@@ -13,8 +13,9 @@ reference evaluations. Beside the seams, what the exemplar's own interior scores
 median over every vertical (horizontal) cut of it of the score a seam there gets. The band's worst of seven
 pairs, each a mean along one line, is above 1 even inside a photo, the more so the more its columns differ (a
 row of discs). With --baseline (a checkout of the previous main) both codes make each tileable texture, one
-after the other, and both are scored here; the extend tile is this checkout's. The 2 x 2 pictures are written
-to --out for looking at.
+after the other, and both are scored here; the extend tile is this checkout's. Each --variant (e.g.
+'keep50=--keep 0.5') runs this checkout with those tileable flags too, as new-NAME, its band the one its --keep
+synthesizes. The 2 x 2 pictures are written to --out for looking at.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import centre_crop, reference_seconds, table, textures  # noqa: E402
+from common import centre_crop, reference_seconds, table, textures, variant  # noqa: E402
 from speed import REPO, deeptiling_cmd, timed  # noqa: E402
 
 
@@ -52,6 +53,8 @@ def main() -> None:
     parser.add_argument("--preset", default="fast")
     parser.add_argument("--baseline", type=Path, help="a checkout of the previous main, run side by side")
     parser.add_argument("--only", help="these textures only (names without suffix, comma-separated)")
+    parser.add_argument("--variant", action="append", default=[], metavar="NAME=FLAGS", type=variant,
+                        help="also run this checkout with these tileable flags, named new-NAME; repeatable")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "out" / "tileable")
     args = parser.parse_args()
 
@@ -63,7 +66,10 @@ def main() -> None:
     from deeptiling.weights import load_weights
 
     args.out.mkdir(parents=True, exist_ok=True)
-    versions = {"new": REPO / "src"} if args.baseline is None else {"old": args.baseline / "src", "new": REPO / "src"}
+    # name -> (src folder, extra tileable flags)
+    versions = {"new": (REPO / "src", [])} if args.baseline is None else \
+        {"old": (args.baseline / "src", []), "new": (REPO / "src", [])}
+    versions.update({f"new-{name}": (REPO / "src", flags) for name, flags in args.variant})
     unit = reference_seconds()
     print(f"reference evaluation: {unit:.3f} s\n")
     encoder = Encoder(load_weights("normalized"))
@@ -85,14 +91,15 @@ def main() -> None:
             extend_seconds = time.perf_counter() - start
             e = evaluate(session, deeptiling.from_array(extended.pixels), extended.original,
                          synthesized=extended.synthesized)
-            synthesized, wrap = band(session), wrap_seams(side, side)
-            own = evaluate(session, deeptiling.from_array(crop), (0, 0, side, side), synthesized=synthesized,
-                           seams=[])  # the input's own pixels in the band, scored as the band is
+            wrap = wrap_seams(side, side)
             interior = [interior_band(session.exemplar, s.orientation) for s in wrap]
-            for name, src in versions.items():
+            for name, (src, flags) in versions.items():
+                synthesized = band(session, keep(flags))
+                own = evaluate(session, deeptiling.from_array(crop), (0, 0, side, side), synthesized=synthesized,
+                               seams=[])  # the input's own pixels in the band, scored as the band is
                 out = args.out / f"{path.stem}_{name}.png"
                 seconds, _ = timed(*deeptiling_cmd(src, ["tileable", str(source), "-o", str(out), "-q",
-                                                         "--preset", args.preset]))
+                                                         "--preset", args.preset, *flags]))
                 tiled = deeptiling.load(out).pixels
                 four = np.tile(tiled, (2, 2, 1))
                 deeptiling.save(four, args.out / f"{path.stem}_{name}_2x2.png")
@@ -124,12 +131,19 @@ def main() -> None:
            for name, measured in ratios.items() for k, v in measured.items()])
 
 
-def band(session) -> np.ndarray:
-    """(H, W) bool: the pixels a default tileable texture of `session`'s exemplar synthesizes."""
+def keep(flags: list[str]) -> float | None:
+    """The --keep that tileable `flags` give, None for the default."""
+    return float(flags[flags.index("--keep") + 1]) if "--keep" in flags else None
+
+
+def band(session, keep: float | None = None) -> np.ndarray:
+    """(H, W) bool: the pixels a tileable texture of `session`'s exemplar synthesizes (with `keep`, or the
+    default)."""
     from deeptiling.config import TileableSpec
     from deeptiling.layouts import tileable_layout
 
-    return tileable_layout(session.exemplar, TileableSpec()).layout.synth.numpy()
+    spec = TileableSpec() if keep is None else TileableSpec(keep=keep)
+    return tileable_layout(session.exemplar, spec).layout.synth.numpy()
 
 
 if __name__ == "__main__":
