@@ -2,8 +2,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from deeptiling.statistics import (feature_rows, gram, gram_loss, gram_of_parts, layer_position_weights, reached,
-                                   sorted_rows)
+from deeptiling.statistics import feature_rows, gram, gram_loss, gram_of_parts, layer_position_weights, reached
 
 
 def test_gram_by_hand():
@@ -120,15 +119,3 @@ def test_the_network_pools_by_averaging():
     assert not torch.allclose(out["pool1"], F.max_pool2d(out["relu1_2"], 2))
     assert encoder.halo("relu1_1") == 1 and encoder.halo("pool2") == 6 and encoder.halo("pool4") == 54
 
-
-
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.bfloat16])
-def test_sorted_rows_are_torch_sorts_values_and_gradient(dtype):
-    g = torch.Generator().manual_seed(0)
-    values = torch.randperm(4 * 50, generator=g).view(4, 50).to(dtype).requires_grad_(True)  # no ties
-    target = torch.randn(4, 50, generator=g).to(dtype)
-    ours = sorted_rows(values)
-    assert torch.equal(ours, values.sort(1).values)
-    (ours * target).sum().backward()
-    expected = torch.empty_like(target).scatter_(1, values.detach().argsort(1), target)
-    assert torch.equal(values.grad, expected)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from scipy import ndimage
@@ -156,18 +155,7 @@ def histogram_loss(values: Tensor, directions: Tensor, target: Tensor, fixed: Te
     hard as without them."""
     projected = directions @ values
     merged = projected if fixed is None else torch.cat([projected, fixed], 1)
-    return (sorted_rows(merged) - target).pow(2).sum() / projected.numel()
-
-
-def sorted_rows(values: Tensor) -> Tensor:
-    """`values` (D, n) sorted along each row, differentiable as `torch.sort`'s values are (the gradient goes
-    back to each value's own position). On the CPU, in fp32 or fp64, the order is NumPy's argsort and the values
-    are gathered by it: the same values, and 2.4x faster than torch.sort at 8 x 65536 on an AVX-512 machine
-    (17.7 -> 7.5 ms; 4.0 -> 1.3 ms at 8 x 16384), where the histogram term's sort was 6% of an extend."""
-    if values.device.type != "cpu" or values.dtype not in (torch.float32, torch.float64):
-        return values.sort(1).values
-    order = np.argsort(values.detach().numpy(), axis=1)
-    return values.gather(1, torch.from_numpy(order))
+    return (merged.sort(1).values - target).pow(2).sum() / projected.numel()
 
 
 # The 2x2 checkerboard: the one pattern at the image's Nyquist frequency along both axes, which a 2x2 average
