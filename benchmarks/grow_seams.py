@@ -1,11 +1,13 @@
 """The tile grid of a grow, old code against new, side by side in one run:
 
-    .venv/bin/python benchmarks/grow_seams.py --baseline /path/to/worktree-of-previous-main [--all] [--size N]
+    .venv/bin/python benchmarks/grow_seams.py [--baseline /path/to/worktree-of-previous-main] [--all] [--size N] \
+        [--variant 'NAME=GROW FLAGS' ...]
 
 Grows the centre NxN (default 128) of scikit-image's `gravel` photo (a pebble texture, shipped with
 scikit-image) and of colour textures (--texture, repeatable, default the shared embark_2.jpg, red smoke; --all:
 every shared texture) to 3N x 3N: the default grow (tiles of the exemplar's size) of 3 x 3 tiles, the
-exemplar in the centre, with each version's default preset. Every tile border is scored with this checkout's
+exemplar in the centre, with each version's default preset; each --variant (e.g. 'r0=--region-weight 0') grows
+with this checkout and those flags too, as new-NAME. Every tile border is scored with this checkout's
 `evaluate --tile NxN` (the band seam score of docs/evaluate.md), and the pixels stuck at the end of the range
 (a channel at 0 or 255: the coloured fringes) are counted near the tile borders and elsewhere. The cost per
 tile is the command's seconds over 8 tiles, in units of one reference evaluation (benchmarks/common.py)
@@ -23,22 +25,28 @@ import sys
 import time
 from pathlib import Path
 
-from common import reference_seconds, textures
+from common import reference_seconds, textures, variant
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--baseline", type=Path, required=True, help="a checkout of the previous main")
+    parser.add_argument("--baseline", type=Path, help="a checkout of the previous main, run side by side")
     parser.add_argument("--texture", type=Path, action="append",
                         help="a colour texture (repeatable; default the shared embark_2.jpg)")
     parser.add_argument("--all", action="store_true", help="every shared texture (instead of --texture)")
     parser.add_argument("--textures", type=Path, default=REPO.parent / "shared" / "textures",
                         help="the shared textures' folder, for --all")
     parser.add_argument("--size", type=int, default=128, help="exemplar and tile side")
+    parser.add_argument("--variant", action="append", default=[], metavar="NAME=FLAGS", type=variant,
+                        help="also grow with this checkout and these flags, named new-NAME; repeatable")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "grow_seams")
     args = parser.parse_args()
+    # name -> (src folder, extra grow flags)
+    versions = {"old": (args.baseline / "src", [])} if args.baseline else {}
+    versions["new"] = (REPO / "src", [])
+    versions.update({f"new-{name}": (REPO / "src", flags) for name, flags in args.variant})
     import numpy as np
     import skimage.data
 
@@ -52,7 +60,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|")
     n = args.size
     paths = textures(args.textures) if args.all else args.texture or [args.textures / "embark_2.jpg"]
-    results: dict[str, list[dict]] = {"old": [], "new": []}
+    results: dict[str, list[dict]] = {name: [] for name in versions}
     for label, image in [("gravel", skimage.data.gravel())] + [(p.stem, deeptiling.load(p).pixels) for p in paths]:
         if min(image.shape[:2]) < n:
             continue
@@ -60,12 +68,12 @@ def main() -> None:
         exemplar = args.out / f"{label}{n}.png"
         crop = image[top: top + n, left: left + n]
         deeptiling.save(np.ascontiguousarray(crop if crop.ndim == 2 else crop[..., :3]), exemplar)
-        for name, src in (("old", args.baseline / "src"), ("new", REPO / "src")):
+        for name, (src, flags) in versions.items():
             out = args.out / f"{label}_{name}.png"
             env = {**os.environ, "PYTHONPATH": str(src)}
             start = time.perf_counter()
             subprocess.run([sys.executable, "-m", "deeptiling.cli", "grow", str(exemplar), "--size", f"{3 * n}x{3 * n}",
-                            "--anchor", "center", "-o", str(out), "-q"], env=env, check=True)
+                            "--anchor", "center", "-o", str(out), "-q", *flags], env=env, check=True)
             seconds = time.perf_counter() - start
             scored = subprocess.run([sys.executable, "-m", "deeptiling.cli", "evaluate", str(out), "--exemplar",
                                      str(exemplar), "--tile", f"{n}x{n}", "--json"], capture_output=True, text=True,
