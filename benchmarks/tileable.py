@@ -93,10 +93,11 @@ def main() -> None:
                          synthesized=extended.synthesized)
             wrap = wrap_seams(side, side)
             interior = [interior_band(session.exemplar, s.orientation) for s in wrap]
+            bands = {k: band(session, k) for k in {keep(flags) for _, flags in versions.values()}}
+            owns = {k: evaluate(session, deeptiling.from_array(crop), (0, 0, side, side), synthesized=b, seams=[])
+                    for k, b in bands.items()}  # the input's own pixels in each band, scored as the band is
             for name, (src, flags) in versions.items():
-                synthesized = band(session, keep(flags))
-                own = evaluate(session, deeptiling.from_array(crop), (0, 0, side, side), synthesized=synthesized,
-                               seams=[])  # the input's own pixels in the band, scored as the band is
+                synthesized, own = bands[keep(flags)], owns[keep(flags)]
                 out = args.out / f"{path.stem}_{name}.png"
                 seconds, _ = timed(*deeptiling_cmd(src, ["tileable", str(source), "-o", str(out), "-q",
                                                          "--preset", args.preset, *flags]))

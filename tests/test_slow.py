@@ -9,14 +9,19 @@ from deeptiling.evaluation import evaluate
 pytestmark = pytest.mark.slow
 
 
-def test_fast_extends_the_brick_example_well_to_the_right():
-    ex = example("brick")
-    s = Session(ex, Options())
-    r = s.extend(ExtendSpec("right"))
+def extended_brick(direction: str):
+    """`fast`'s extend of the brick example to `direction`, and its evaluation; its loss and copy checked."""
+    s = Session(example("brick"), Options())
+    r = s.extend(ExtendSpec(direction))
     e = evaluate(s, from_array(r.pixels), r.original, synthesized=r.synthesized)
     assert r.loss < 5e-4
-    assert e.seam_mean < 1.6  # scikit-image's photo itself, its own columns beyond the crop: 0.92
     assert e.copy < 0.05
+    return r, e
+
+
+def test_fast_extends_the_brick_example_well_to_the_right():
+    _, e = extended_brick("right")
+    assert e.seam_mean < 1.6  # scikit-image's photo itself, its own columns beyond the crop: 0.92
 
 
 def test_fast_extends_the_brick_example_up_without_thickening_its_top_mortar_line():
@@ -27,12 +32,7 @@ def test_fast_extends_the_brick_example_up_without_thickening_its_top_mortar_lin
     lighter band of mortar in the new rows above the line (issue 12)."""
     import skimage.data
 
-    ex = example("brick")
-    s = Session(ex, Options())
-    r = s.extend(ExtendSpec("up"))
-    e = evaluate(s, from_array(r.pixels), r.original, synthesized=r.synthesized)
-    assert r.loss < 5e-4
-    assert e.copy < 0.05
+    r, _ = extended_brick("up")
     x, y, w, _ = r.original
     above = np.asarray(r.pixels, float)[y - 4: y, x: x + w].mean()
     photo = skimage.data.brick().astype(float)
