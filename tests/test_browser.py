@@ -43,11 +43,11 @@ def chromium():
 class Server:
     """`deeptiling serve` in a process of its own, on a free port; `url` is the address it printed."""
 
-    def __init__(self, folder: Path, iterations: int):
+    def __init__(self, folder: Path, *flags: str):
         self.workdir = folder / "work"
         weights = save_tiny_weights(folder / "tiny.pth")
         command = [sys.executable, "-m", "deeptiling.cli", "serve", "--port", "0", "--workdir", str(self.workdir),
-                   "--weights", weights, "--iterations", str(iterations), *TINY_FLAGS]
+                   "--weights", weights, *TINY_FLAGS, *flags]
         self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.url = self._address()
 
@@ -78,7 +78,7 @@ class Server:
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory, chromium):
-    s = Server(tmp_path_factory.mktemp("serve"), iterations=5)
+    s = Server(tmp_path_factory.mktemp("serve"), "--iterations", "5")
     yield s
     code, err = s.stop()
     assert code == 0 and "Traceback" not in err, err
@@ -86,8 +86,9 @@ def server(tmp_path_factory, chromium):
 
 @pytest.fixture(scope="module")
 def slow_server(tmp_path_factory, chromium):
-    """Jobs that run until cancelled."""
-    s = Server(tmp_path_factory.mktemp("serve_slow"), iterations=100_000)
+    """Jobs that run until cancelled: Adam runs every one of its iterations, where L-BFGS stopped the tiny
+    network's 48 px extend after 29 (0.6 s), at times before the test's cancel came."""
+    s = Server(tmp_path_factory.mktemp("serve_slow"), "--preset", "paper", "--iterations", "100000")
     yield s
     code, err = s.stop()
     assert code == 0 and "Traceback" not in err, err

@@ -338,7 +338,7 @@ def test_grow_and_fill_run_tile_by_tile_and_keep_the_known_pixels(serve, tmp_pat
 
 
 def test_a_job_waits_in_line_behind_another_and_either_can_be_cancelled(serve):
-    client = serve(iterations=(100_000,))  # runs until cancelled
+    client = serve(preset="paper", iterations=(100_000,))  # Adam runs until cancelled; L-BFGS may stop early
     info = uploaded(client, stripes(48, 48))
     first = client.post("/api/jobs", json={"kind": "extend", "image": info["id"]}).json()
     end = time.monotonic() + WAIT
