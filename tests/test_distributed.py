@@ -53,17 +53,20 @@ def test_in_process_one_worker_and_two_workers_give_the_same_image(encoder, clie
 
 
 class Constant:
-    """A stand-in `WindowSynthesis`: waits, then writes a value derived from the tile's seed, or kills its
-    worker the first time it runs (while `kill` names a file not yet made)."""
+    """A stand-in `WindowSynthesis`: waits, then writes a value derived from the tile's seed. With `kills`,
+    each of the first calls takes one of those files not made yet, made atomically, and kills its worker."""
 
-    def __init__(self, wait: float = 0.0, kill: Path | None = None):
-        self.wait, self.kill = wait, kill
+    def __init__(self, wait: float = 0.0, kills: tuple[Path, ...] = ()):
+        self.wait, self.kills = wait, kills
 
     def __call__(self, pixels, known, synth, seed, callback) -> float:
-        if self.kill is not None and not self.kill.exists():
-            self.kill.touch()
-            os._exit(1)
         time.sleep(self.wait)
+        for token in self.kills:
+            try:
+                os.close(os.open(token, os.O_CREAT | os.O_EXCL))
+            except FileExistsError:
+                continue
+            os._exit(1)
         pixels[synth] = seed % 251
         return 0.0
 
@@ -93,13 +96,17 @@ def test_a_tile_never_starts_before_those_it_depends_on(client, tmp_path):
     assert overlapping >= 4, spans  # the two sides, once apart, ran at once
 
 
-def test_a_worker_killed_mid_tile_loses_only_that_tile(client, tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_workers_killed_mid_tile_lose_only_their_tiles(client, tmp_path, workers):
+    """One worker lost: Dask runs its tile elsewhere. Both lost at once (the first two tiles, on opposite
+    sides, run together): the job they held is gone with them, and is sent again."""
     task, after, job = row_job(tmp_path / "clean", Constant())
     run_tiles(task, after, job.done())
     clean = np.asarray(job.canvas)
-    task, after, job = row_job(tmp_path / "job", Constant(kill=tmp_path / "killed"))
+    kills = tuple(tmp_path / f"killed{i}" for i in range(workers))
+    task, after, job = row_job(tmp_path / "job", Constant(wait=0.5 * (workers - 1), kills=kills))
     run_tiles(task, after, job.done(), client=client)
-    assert (tmp_path / "killed").exists() and job.done().all()
+    assert all(k.exists() for k in kills) and job.done().all()
     assert np.array_equal(np.asarray(job.canvas), clean)
 
 

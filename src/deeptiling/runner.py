@@ -26,6 +26,8 @@ from .store import Job, Location
 WindowSynthesis = Callable[[np.ndarray, np.ndarray, np.ndarray, int, Callback], None]
 # How many times Dask reruns a tile whose task failed; a lost worker is rescheduled apart from these.
 RETRIES = 2
+# How many times the job is sent to the cluster again after every worker that held it was lost at once.
+RESENDS = 2
 
 
 @dataclass(frozen=True)
@@ -81,13 +83,9 @@ def run_tiles(job: TileJob, after: list[tuple[int, ...]], done: np.ndarray, call
     callback(TiledJobStarted(len(job.tiles), int(np.count_nonzero(done))))
     if client is None:
         shared = dask.delayed(job, name=f"deeptiling-job-{uuid.uuid4().hex[:8]}", traverse=False)
-    else:  # on every worker beforehand: each holds it once, and where it lies does not pull every tile there
-        shared = client.scatter(job, broadcast=True, hash=False)
-    tasks = _graph(shared, todo, after, callback if client is None else ignore)
-    if client is None:
-        results = list(dask.compute(*tasks, scheduler="sync"))
+        results = list(dask.compute(*_graph(shared, todo, after, callback), scheduler="sync"))
         return sorted(results, key=lambda r: r.finished)
-    return _on_cluster(client, tasks, len(job.tiles), callback)
+    return _on_cluster(client, job, todo, after, callback)
 
 
 def _graph(shared, todo: list[int], after: list[tuple[int, ...]], callback: Callback) -> list:
@@ -103,18 +101,31 @@ def _graph(shared, todo: list[int], after: list[tuple[int, ...]], callback: Call
     return list(made.values())
 
 
-def _on_cluster(client, tasks: list, tiles: int, callback: Callback) -> list[TileResult]:
-    """Run the graph on a distributed client, reporting each finished tile; on any error, a cancel from the
-    callback or Ctrl-C, the tiles still pending are cancelled (those finished stay done in the store)."""
+def _on_cluster(client, job: TileJob, todo: list[int], after: list[tuple[int, ...]],
+                callback: Callback) -> list[TileResult]:
+    """Run the tiles of `todo` on a distributed client, reporting each finished tile; on any error, a cancel
+    from the callback or Ctrl-C, the tiles still pending are cancelled (those finished stay done in the store).
+    If every worker that held the job is lost at once (Dask then cancels the tiles that needed it), the job is
+    sent again and the tiles not done in the store go on, up to `RESENDS` times."""
     from distributed import as_completed
+    from distributed.client import FutureCancelledError
 
-    futures = client.compute(tasks, retries=RETRIES)
-    results = []
-    try:
-        for future in as_completed(futures):
-            result = future.result()
-            results.append(result)
-            callback(TileFinished(result.index, tiles, result.finished - result.started))
-    finally:
-        client.cancel(futures)
-    return results
+    results: list[TileResult] = []
+    resends = 0
+    while True:
+        done = Job.open(job.location).done()
+        # on every worker beforehand: each holds it once, and where it lies does not pull every tile there
+        shared = client.scatter(job, broadcast=True, hash=False)
+        futures = client.compute(_graph(shared, [i for i in todo if not done[i]], after, ignore), retries=RETRIES)
+        try:
+            for future in as_completed(futures):
+                result = future.result()
+                results.append(result)
+                callback(TileFinished(result.index, len(job.tiles), result.finished - result.started))
+            return results
+        except FutureCancelledError:
+            if resends == RESENDS:
+                raise
+            resends += 1
+        finally:
+            client.cancel(futures)
