@@ -113,10 +113,9 @@ def _on_cluster(client, job: TileJob, todo: list[int], after: list[tuple[int, ..
     results: list[TileResult] = []
     resends = 0
     while True:
-        done = Job.open(job.location).done()
         # on every worker beforehand: each holds it once, and where it lies does not pull every tile there
         shared = client.scatter(job, broadcast=True, hash=False)
-        futures = client.compute(_graph(shared, [i for i in todo if not done[i]], after, ignore), retries=RETRIES)
+        futures = client.compute(_graph(shared, todo, after, ignore), retries=RETRIES)
         try:
             for future in as_completed(futures):
                 result = future.result()
@@ -127,5 +126,7 @@ def _on_cluster(client, job: TileJob, todo: list[int], after: list[tuple[int, ..
             if resends == RESENDS:
                 raise
             resends += 1
+            done = Job.open(job.location).done()  # what the lost attempt finished
+            todo = [i for i in todo if not done[i]]
         finally:
             client.cancel(futures)
