@@ -133,8 +133,11 @@ def main() -> None:
 
 
 def keep(flags: list[str]) -> float | None:
-    """The --keep that tileable `flags` give, None for the default."""
-    return float(flags[flags.index("--keep") + 1]) if "--keep" in flags else None
+    """The --keep that tileable `flags` give (read by the CLI's own parser, so `--keep=X` counts too), None for
+    the default."""
+    from deeptiling.cli import build_parser
+
+    return build_parser().parse_args(["tileable", "in.png", "-o", "out.png", *flags]).keep
 
 
 def band(session, keep: float | None = None) -> np.ndarray:
