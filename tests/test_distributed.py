@@ -54,21 +54,27 @@ def test_in_process_one_worker_and_two_workers_give_the_same_image(encoder, clie
 
 class Constant:
     """A stand-in `WindowSynthesis`: waits, then writes a value derived from the tile's seed. With `kills`,
-    each of the first calls takes one of those files not made yet, made atomically, and kills its worker."""
+    each call takes one of those files not made yet, made atomically, and kills its worker; the first calls
+    take one of the `spares` instead, if any is left, and go on."""
 
-    def __init__(self, wait: float = 0.0, kills: tuple[Path, ...] = ()):
-        self.wait, self.kills = wait, kills
+    def __init__(self, wait: float = 0.0, kills: tuple[Path, ...] = (), spares: tuple[Path, ...] = ()):
+        self.wait, self.kills, self.spares = wait, kills, spares
 
     def __call__(self, pixels, known, synth, seed, callback) -> float:
         time.sleep(self.wait)
-        for token in self.kills:
-            try:
-                os.close(os.open(token, os.O_CREAT | os.O_EXCL))
-            except FileExistsError:
-                continue
+        if not any(map(taken, self.spares)) and any(map(taken, self.kills)):
             os._exit(1)
         pixels[synth] = seed % 251
         return 0.0
+
+
+def taken(token: Path) -> bool:
+    """Whether this call made the file `token` (atomically: of calls in several processes, only one does)."""
+    try:
+        os.close(os.open(token, os.O_CREAT | os.O_EXCL))
+    except FileExistsError:
+        return False
+    return True
 
 
 def row_job(location: Path, synthesize) -> tuple[TileJob, list, Job]:
@@ -107,6 +113,30 @@ def test_workers_killed_mid_tile_lose_only_their_tiles(client, tmp_path, workers
     task, after, job = row_job(tmp_path / "job", Constant(wait=0.5 * (workers - 1), kills=kills))
     run_tiles(task, after, job.done(), client=client)
     assert all(k.exists() for k in kills) and job.done().all()
+    assert np.array_equal(np.asarray(job.canvas), clean)
+
+
+def test_tiles_stored_before_every_worker_was_lost_are_each_reported_finished_once(client, tmp_path):
+    """Both workers are lost at the fifth and sixth tiles, while the client still holds back (in its callback)
+    the results of tiles they had finished and stored: those results are gone with the workers, and the tiles
+    are reported from the store when the job is sent again."""
+    task, after, job = row_job(tmp_path / "clean", Constant())
+    run_tiles(task, after, job.done())
+    clean = np.asarray(job.canvas)
+    kills = tuple(tmp_path / f"killed{i}" for i in range(2))
+    spares = tuple(tmp_path / f"spare{i}" for i in range(4))
+    task, after, job = row_job(tmp_path / "job", Constant(wait=0.2, kills=kills, spares=spares))
+    finished = []
+
+    def slow_to_listen(event):
+        if isinstance(event, TileFinished):
+            if not finished:
+                time.sleep(3)  # the workers go on, store two tiles each and die at their next
+            finished.append(event)
+    run_tiles(task, after, job.done(), slow_to_listen, client=client)
+    assert all(k.exists() for k in kills) and job.done().all()
+    assert sorted(e.index for e in finished) == list(range(len(task.tiles)))
+    assert any(np.isnan(e.seconds) for e in finished)  # a stored tile whose result was lost
     assert np.array_equal(np.asarray(job.canvas), clean)
 
 

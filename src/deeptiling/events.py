@@ -52,7 +52,7 @@ class TileFinished:
 
     index: int
     tiles: int
-    seconds: float  # how long it took
+    seconds: float  # how long it took; nan if unknown (on a cluster, a tile whose worker was lost once it was stored)
 
 
 Event = Union[StageStarted, Step, TiledJobStarted, TileStarted, TileFinished]

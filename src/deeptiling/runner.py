@@ -9,6 +9,7 @@ every worker.
 
 from __future__ import annotations
 
+import math
 import time
 import uuid
 from collections.abc import Callable
@@ -106,7 +107,8 @@ def _on_cluster(client, job: TileJob, todo: list[int], after: list[tuple[int, ..
     """Run the tiles of `todo` on a distributed client, reporting each finished tile; on any error, a cancel
     from the callback or Ctrl-C, the tiles still pending are cancelled (those finished stay done in the store).
     If every worker that held the job is lost at once (Dask then cancels the tiles that needed it), the job is
-    sent again and the tiles not done in the store go on, up to `RESENDS` times."""
+    sent again and the tiles not done in the store go on, up to `RESENDS` times; a tile the store holds whose
+    result was lost with its worker is reported then, its time unknown (nan)."""
     from distributed import as_completed
     from distributed.client import FutureCancelledError
 
@@ -127,6 +129,10 @@ def _on_cluster(client, job: TileJob, todo: list[int], after: list[tuple[int, ..
                 raise
             resends += 1
             done = Job.open(job.location).done()  # what the lost attempt finished
+            reported = {r.index for r in results}
+            for i in todo:
+                if done[i] and i not in reported:  # stored, but its result was lost with its worker
+                    callback(TileFinished(i, len(job.tiles), math.nan))
             todo = [i for i in todo if not done[i]]
         finally:
             client.cancel(futures)
