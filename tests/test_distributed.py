@@ -29,6 +29,14 @@ def client():
         yield c
 
 
+@pytest.fixture(autouse=True)
+def both_workers(request):
+    """A test that uses the cluster starts once both workers are up: after a test that killed them, their
+    nannies take a few seconds to start new ones."""
+    if "client" in request.fixturenames:
+        request.getfixturevalue("client").wait_for_workers(2, timeout=60)
+
+
 @pytest.fixture
 def one_thread():
     """Torch on one thread here, as on every Dask worker: float sums in another order round differently."""
