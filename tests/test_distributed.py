@@ -29,14 +29,6 @@ def client():
         yield c
 
 
-@pytest.fixture(autouse=True)
-def both_workers(request):
-    """A test that uses the cluster starts once both workers are up: after a test that killed them, their
-    nannies take a few seconds to start new ones."""
-    if "client" in request.fixturenames:
-        request.getfixturevalue("client").wait_for_workers(2, timeout=60)
-
-
 @pytest.fixture
 def one_thread():
     """Torch on one thread here, as on every Dask worker: float sums in another order round differently."""
@@ -124,10 +116,11 @@ def test_workers_killed_mid_tile_lose_only_their_tiles(client, tmp_path, workers
     assert np.array_equal(np.asarray(job.canvas), clean)
 
 
-def test_tiles_stored_before_every_worker_was_lost_are_each_reported_finished_once(client, tmp_path):
+def test_tiles_stored_before_every_worker_was_lost_are_each_reported_finished_once(tmp_path):
     """Both workers are lost at the fifth and sixth tiles, while the client still holds back (in its callback)
     the results of tiles they had finished and stored: those results are gone with the workers, and the tiles
-    are reported from the store when the job is sent again."""
+    are reported from the store when the job is sent again. On a cluster of its own: in one run a killed
+    worker was not back a minute later, which the module's cluster would have carried into the next test."""
     task, after, job = row_job(tmp_path / "clean", Constant())
     run_tiles(task, after, job.done())
     clean = np.asarray(job.canvas)
@@ -141,7 +134,9 @@ def test_tiles_stored_before_every_worker_was_lost_are_each_reported_finished_on
             if not finished:
                 time.sleep(3)  # the workers go on, store two tiles each and die at their next
             finished.append(event)
-    run_tiles(task, after, job.done(), slow_to_listen, client=client)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=":0") as cluster, distributed.Client(cluster) as client:
+        run_tiles(task, after, job.done(), slow_to_listen, client=client)
     assert all(k.exists() for k in kills) and job.done().all()
     assert sorted(e.index for e in finished) == list(range(len(task.tiles)))
     assert any(np.isnan(e.seconds) for e in finished)  # a stored tile whose result was lost
