@@ -132,22 +132,20 @@ def main() -> None:
            for name, measured in ratios.items() for k, v in measured.items()])
 
 
-def keep(flags: list[str]) -> float | None:
-    """The --keep that tileable `flags` give (read by the CLI's own parser, so `--keep=X` counts too), None for
-    the default."""
+def keep(flags: list[str]) -> float:
+    """The --keep that tileable `flags` give, its default if none (read by the CLI's own parser, so `--keep=X`
+    counts too)."""
     from deeptiling.cli import build_parser
 
     return build_parser().parse_args(["tileable", "in.png", "-o", "out.png", *flags]).keep
 
 
-def band(session, keep: float | None = None) -> np.ndarray:
-    """(H, W) bool: the pixels a tileable texture of `session`'s exemplar synthesizes (with `keep`, or the
-    default)."""
+def band(session, keep: float) -> np.ndarray:
+    """(H, W) bool: the pixels a tileable texture of `session`'s exemplar synthesizes with `keep`."""
     from deeptiling.config import TileableSpec
     from deeptiling.layouts import tileable_layout
 
-    spec = TileableSpec() if keep is None else TileableSpec(keep=keep)
-    return tileable_layout(session.exemplar, spec).layout.synth.numpy()
+    return tileable_layout(session.exemplar, TileableSpec(keep=keep)).layout.synth.numpy()
 
 
 if __name__ == "__main__":

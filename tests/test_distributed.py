@@ -1,5 +1,6 @@
 """Grow and fill on Dask: the same image whatever runs the tiles, dependencies respected, faults survived."""
 
+import contextlib
 import dataclasses
 import os
 import time
@@ -22,10 +23,17 @@ distributed = pytest.importorskip("distributed")
 SPEC = GrowSpec((608, 32), anchor="center", tile=(32, 32))
 
 
+@contextlib.contextmanager
+def local_client(workers: int):
+    """A client of a local cluster of `workers` one-thread worker processes."""
+    with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                  dashboard_address=":0") as cluster, distributed.Client(cluster) as c:
+        yield c
+
+
 @pytest.fixture(scope="module")
 def client():
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=":0") as cluster, distributed.Client(cluster) as c:
+    with local_client(2) as c:
         yield c
 
 
@@ -45,8 +53,7 @@ def grown(encoder, tmp_path: Path, name: str, **kwargs) -> np.ndarray:
 
 def test_in_process_one_worker_and_two_workers_give_the_same_image(encoder, client, tmp_path, one_thread):
     alone = grown(encoder, tmp_path, "alone")
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=":0") as cluster, \
-            distributed.Client(cluster) as one:
+    with local_client(1) as one:
         assert np.array_equal(grown(encoder, tmp_path, "one", client=one), alone)
     assert np.array_equal(grown(encoder, tmp_path, "two", client=client), alone)
     assert not np.array_equal(alone[:, :32], alone[:, 288:320])  # tiles differ: each from its own noise
@@ -134,8 +141,7 @@ def test_tiles_stored_before_every_worker_was_lost_are_each_reported_finished_on
             if not finished:
                 time.sleep(3)  # the workers go on, store two tiles each and die at their next
             finished.append(event)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=":0") as cluster, distributed.Client(cluster) as client:
+    with local_client(2) as client:
         run_tiles(task, after, job.done(), slow_to_listen, client=client)
     assert all(k.exists() for k in kills) and job.done().all()
     assert sorted(e.index for e in finished) == list(range(len(task.tiles)))
