@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import signal
+import subprocess
+
 import numpy as np
 import pytest
 import torch
@@ -46,6 +49,19 @@ def save_tiny_weights(path) -> str:
 @pytest.fixture
 def tiny_weights(tmp_path) -> str:
     return save_tiny_weights(tmp_path / "tiny.pth")
+
+
+def interruptible(command: list[str], **popen) -> subprocess.Popen:
+    """Start `command` as a terminal starts a foreground job, with Ctrl-C (SIGINT) at its default.
+
+    A shell starts background jobs with SIGINT ignored, and children inherit an ignored signal: a test run
+    started that way (CI in the background, say) would start a CLI on which SIGINT does nothing. A signal with
+    a handler is reset to its default in the child, so SIGINT has one while the child starts."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return subprocess.Popen(command, **popen)
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def material_maps(size: int = 48, seed: int = 0) -> dict[str, np.ndarray]:

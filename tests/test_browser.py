@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from conftest import save_tiny_weights, stripes
+from conftest import interruptible, save_tiny_weights, stripes
 from deeptiling import load
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -48,7 +48,7 @@ class Server:
         weights = save_tiny_weights(folder / "tiny.pth")
         command = [sys.executable, "-m", "deeptiling.cli", "serve", "--port", "0", "--workdir", str(self.workdir),
                    "--weights", weights, *TINY_FLAGS, *flags]
-        self.process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.process = interruptible(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.url = self._address()
 
     def _address(self) -> str:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from conftest import stripes
+from conftest import interruptible, stripes
 from deeptiling import load
 from deeptiling.cli import main
 
@@ -157,11 +157,11 @@ def test_sigint_to_a_real_process_exits_cleanly(wall, tiny_weights, tmp_path):
     import signal
 
     out = tmp_path / "o.png"
-    proc = subprocess.Popen([sys.executable, "-m", "deeptiling.cli", "extend", str(wall), "-o", str(out),
-                             # Adam runs every one of its iterations (L-BFGS may stop early on tiny weights).
-                             "--weights", tiny_weights, "--preset", "paper", "--iterations", "100000",
-                             "--precision", "fp32", "--device", "cpu"],
-                            stderr=subprocess.PIPE, text=True)
+    proc = interruptible([sys.executable, "-m", "deeptiling.cli", "extend", str(wall), "-o", str(out),
+                          # Adam runs every one of its iterations (L-BFGS may stop early on tiny weights).
+                          "--weights", tiny_weights, "--preset", "paper", "--iterations", "100000",
+                          "--precision", "fp32", "--device", "cpu"],
+                         stderr=subprocess.PIPE, text=True)
     seen = ""
     while "loss" not in seen:  # the progress bar shows a loss: the optimization is running
         char = proc.stderr.read(1)
