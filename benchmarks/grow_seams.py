@@ -1,6 +1,7 @@
 """The tile grid of a grow, old code against new, side by side in one run:
 
     .venv/bin/python benchmarks/grow_seams.py [--baseline /path/to/worktree-of-previous-main] [--all] [--size N] \
+        [--no-gravel] \
         [--variant 'NAME=GROW FLAGS' ...]
 
 Grows the centre NxN (default 128) of scikit-image's `gravel` photo (a pebble texture, shipped with
@@ -38,6 +39,7 @@ def main() -> None:
     parser.add_argument("--all", action="store_true", help="every shared texture (instead of --texture)")
     parser.add_argument("--textures", type=Path, default=REPO.parent / "shared" / "textures",
                         help="the shared textures' folder, for --all")
+    parser.add_argument("--no-gravel", action="store_true", help="leave out scikit-image's gravel")
     parser.add_argument("--size", type=int, default=128, help="exemplar and tile side")
     parser.add_argument("--variant", action="append", default=[], metavar="NAME=FLAGS", type=variant,
                         help="also grow with this checkout and these flags, named new-NAME; repeatable")
@@ -61,7 +63,8 @@ def main() -> None:
     n = args.size
     paths = textures(args.textures) if args.all else args.texture or [args.textures / "embark_2.jpg"]
     results: dict[str, list[dict]] = {name: [] for name in versions}
-    for label, image in [("gravel", skimage.data.gravel())] + [(p.stem, deeptiling.load(p).pixels) for p in paths]:
+    gravel = [] if args.no_gravel else [("gravel", skimage.data.gravel())]
+    for label, image in gravel + [(p.stem, deeptiling.load(p).pixels) for p in paths]:
         if min(image.shape[:2]) < n:
             continue
         top, left = (image.shape[0] - n) // 2, (image.shape[1] - n) // 2

@@ -137,7 +137,7 @@ def test_a_bug_is_one_line_naming_the_trace_file_and_debug_shows_it(folder, caps
 def stopped_grow(folder, monkeypatch, output: str) -> list:
     """A grow of two tiles stopped after the first, its state kept; returns its arguments (without -o)."""
     monkeypatch.chdir(folder)
-    argv = ["grow", "wall.png", "--size", "144x48", "--weights", "tiny.pth", *FAST]
+    argv = ["grow", "wall.png", "--size", "144x48", "--tile", "48x48", "--weights", "tiny.pth", *FAST]
     assert main(argv + ["-o", output, "--max-tiles", "1"]) == 0
     return argv
 
@@ -163,7 +163,7 @@ def test_the_same_job_under_another_output_name_is_refused(folder, capsys, monke
 
 def test_an_explicit_store_resumes_under_another_output(folder, capsys, monkeypatch):
     monkeypatch.chdir(folder)
-    argv = ["grow", "wall.png", "--size", "144x48", "--weights", "tiny.pth", *FAST, "--store", "job"]
+    argv = ["grow", "wall.png", "--size", "144x48", "--tile", "48x48", "--weights", "tiny.pth", *FAST, "--store", "job"]
     assert main(argv + ["-o", "first.png", "--max-tiles", "1"]) == 0
     assert (folder / "job" / "zarr.json").exists() and not (folder / "first.png.deeptiling").exists()
     assert main(argv + ["-o", "second.png"]) == 1  # without --resume the state is never overwritten

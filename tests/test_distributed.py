@@ -194,8 +194,8 @@ def test_the_cli_runs_on_local_workers_and_keeps_the_store_if_asked(tmp_path, ti
     from deeptiling.cli import main
 
     Image.fromarray(stripes(32, 32)).save(tmp_path / "w.png")
-    args = ["grow", str(tmp_path / "w.png"), "--size", "96x32", "--weights", tiny_weights, "--scales", "1",
-            "--iterations", "2", "--precision", "fp32", "--device", "cpu", "-q"]
+    args = ["grow", str(tmp_path / "w.png"), "--size", "96x32", "--tile", "32x32", "--weights", tiny_weights,
+            "--scales", "1", "--iterations", "2", "--precision", "fp32", "--device", "cpu", "-q"]
     assert main(args + ["-o", str(tmp_path / "a.png"), "--workers", "1"]) == 0
     assert main(args + ["-o", str(tmp_path / "b.png"), "--workers", "2", "--keep-store"]) == 0
     assert np.array_equal(load(tmp_path / "a.png").pixels, load(tmp_path / "b.png").pixels)
@@ -209,9 +209,9 @@ def test_a_store_at_an_fsspec_url_holds_the_job_and_is_removed(encoder, tmp_path
     from deeptiling.store import remove
 
     session = Session(stripes(32, 32), TINY, encoder=encoder)
-    first = session.grow(GrowSpec((96, 32)), "memory://deeptiling-test/job.zarr", max_tiles=1)
+    first = session.grow(GrowSpec((96, 32), tile=(32, 32)), "memory://deeptiling-test/job.zarr", max_tiles=1)
     assert not first.complete and Job.open("memory://deeptiling-test/job.zarr").done().tolist() == [True, False]
-    rest = session.grow(GrowSpec((96, 32)), "memory://deeptiling-test/job.zarr", resume=True)
+    rest = session.grow(GrowSpec((96, 32), tile=(32, 32)), "memory://deeptiling-test/job.zarr", resume=True)
     assert rest.complete and np.asarray(rest.pixels).shape == (32, 96, 3)
     assert np.array_equal(np.asarray(rest.pixels), grown_small(encoder, tmp_path))
     remove("memory://deeptiling-test/job.zarr")
@@ -220,4 +220,5 @@ def test_a_store_at_an_fsspec_url_holds_the_job_and_is_removed(encoder, tmp_path
 
 
 def grown_small(encoder, tmp_path: Path) -> np.ndarray:
-    return np.asarray(Session(stripes(32, 32), TINY, encoder=encoder).grow(GrowSpec((96, 32)), tmp_path / "s").pixels)
+    grown = Session(stripes(32, 32), TINY, encoder=encoder).grow(GrowSpec((96, 32), tile=(32, 32)), tmp_path / "s")
+    return np.asarray(grown.pixels)

@@ -320,7 +320,7 @@ def test_grow_and_fill_run_tile_by_tile_and_keep_the_known_pixels(serve, tmp_pat
     client = serve()
     wall = stripes(64, 64)
     info = uploaded(client, wall)
-    job = run_job(client, kind="grow", image=info["id"], size=[96, 80], anchor="bottom-right")
+    job = run_job(client, kind="grow", image=info["id"], size=[96, 80], anchor="bottom-right", tile=[32, 32])
     assert job["status"] == DONE, job["error"]
     grown = pixels_of(client, f"/api/images/{job['result']['image']['id']}/image.png", tmp_path)
     assert grown.shape == (80, 96, 3) and np.array_equal(grown[16:, 32:], wall)

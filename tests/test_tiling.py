@@ -20,6 +20,7 @@ from deeptiling.errors import InvalidParameter
 from deeptiling.metrics import grid_seams
 from deeptiling.statistics import gram
 from deeptiling.events import ignore
+from deeptiling.session import ONE_WINDOW, grow_tile
 from deeptiling.plan import box_distance, fill_order, grid, grow_order, tile_seed, window_of
 from deeptiling.store import Canvas, Job, differences, open_job, write_output
 from deeptiling.synthesis import REGION_FADE
@@ -79,12 +80,38 @@ def test_grow_output_size_and_exemplar_place_for_every_anchor(encoder, anchor):
 
 def test_grow_fills_every_pixel_with_texture(encoder):
     s = Session(stripes(32, 32), TINY, encoder=encoder)
-    r = s.grow(GrowSpec((64, 64)))
+    r = s.grow(GrowSpec((64, 64), tile=(32, 32)))
     assert r.pixels[32:].std() > 10 and r.pixels[:, 32:].std() > 10
     # Optimized, not left as noise: each grown tile is far closer to the exemplar's statistics than noise.
     noise = s.loss(torch.rand(3, 32, 32, generator=torch.Generator().manual_seed(0)))
     for x, y, w, h in r.tiles:
         assert s.loss(from_array(r.pixels[y: y + h, x: x + w]).rgb()) < 0.5 * noise
+
+
+def test_a_grow_that_fits_one_window_is_one_tile_and_larger_ones_are_tiles_of_the_exemplar():
+    assert grow_tile((ONE_WINDOW, ONE_WINDOW), (128, 128)) == (ONE_WINDOW, ONE_WINDOW)
+    assert grow_tile((300, 200), (100, 50)) == (300, 200)
+    assert grow_tile((ONE_WINDOW + 1, 200), (128, 96)) == (128, 96)
+    assert grow_tile((200, ONE_WINDOW + 1), (128, 96)) == (128, 96)
+
+
+def test_a_default_grow_from_the_centre_is_one_window_around_the_exemplar(encoder, monkeypatch):
+    layouts = []
+    synthesize = Session.synthesize
+
+    def spy(self, layout, *args, **kwargs):
+        layouts.append(layout)
+        return synthesize(self, layout, *args, **kwargs)
+
+    monkeypatch.setattr(Session, "synthesize", spy)
+    ex = stripes(32, 32)
+    r = Session(ex, TINY, encoder=encoder).grow(GrowSpec((96, 80), anchor="center"))
+    assert r.tiles == ((0, 0, 96, 80),) and r.exemplar == (32, 24, 32, 32)
+    assert np.array_equal(r.pixels[24:56, 32:64], ex)
+    [layout] = layouts  # one window, the whole canvas: every new pixel at once, beside the exemplar
+    assert layout.size == (80, 96)
+    assert layout.known.sum() == 32 * 32 and bool(layout.known[24:56, 32:64].all())
+    assert bool((layout.synth == ~layout.known).all())
 
 
 def test_every_grow_tile_starts_from_its_own_noise(encoder, monkeypatch):
@@ -96,7 +123,7 @@ def test_every_grow_tile_starts_from_its_own_noise(encoder, monkeypatch):
         return synthesize(self, layout, extent, callback, seed, **kwargs)
 
     monkeypatch.setattr(Session, "synthesize", spy)
-    Session(stripes(32, 32), dataclasses.replace(TINY, seed=5), encoder=encoder).grow(GrowSpec((64, 64)))
+    Session(stripes(32, 32), dataclasses.replace(TINY, seed=5), encoder=encoder).grow(GrowSpec((64, 64), tile=(32, 32)))
     assert seeds == [tile_seed(5, i) for i in range(3)] and len(set(seeds)) == 3
     assert tile_seed(6, 0) not in seeds  # the job's seed changes every tile's
 
@@ -229,7 +256,8 @@ def test_grow_and_fill_cli(tmp_path, capsys, tiny_weights):
     Image.fromarray(stripes(32, 32)).save(tmp_path / "w.png")
     out = tmp_path / "big.tif"
     assert main(["grow", str(tmp_path / "w.png"), "--size", "96x64", "--anchor", "center", "-o", str(out),
-                 "--weights", tiny_weights, *GROW]) == 0
+                 "--weights", tiny_weights, *GROW[:-1]]) == 0
+    assert f"wrote {out} (96x64, one window); " in capsys.readouterr().out
     assert load(out).pixels.shape == (64, 96, 3)
     assert not (tmp_path / "big.tif.deeptiling").exists()
 
@@ -307,19 +335,19 @@ def test_a_killed_grow_resumes_without_losing_a_tile(tmp_path, tiny_weights):
 
 def test_max_tiles_stops_and_resume_goes_on(encoder, tmp_path):
     s = Session(stripes(32, 32), TINY, encoder=encoder)
-    first = s.grow(GrowSpec((96, 32)), tmp_path / "job", max_tiles=1)
+    first = s.grow(GrowSpec((96, 32), tile=(32, 32)), tmp_path / "job", max_tiles=1)
     assert not first.complete and Job.open(tmp_path / "job").done().tolist() == [True, False]
     kept = np.array(first.pixels)
-    rest = s.grow(GrowSpec((96, 32)), tmp_path / "job", resume=True)
+    rest = s.grow(GrowSpec((96, 32), tile=(32, 32)), tmp_path / "job", resume=True)
     assert rest.complete and Job.open(tmp_path / "job").done().all()
     assert np.array_equal(np.asarray(rest.pixels)[:, 32:64], kept[:, 32:64])
     with pytest.raises(InvalidParameter, match="max_tiles: got 0, expected a positive integer"):
-        s.grow(GrowSpec((96, 32)), tmp_path / "other", max_tiles=0)
+        s.grow(GrowSpec((96, 32), tile=(32, 32)), tmp_path / "other", max_tiles=0)
 
 
 def test_max_tiles_in_the_cli(tmp_path, capsys, tiny_weights):
     Image.fromarray(stripes(32, 32)).save(tmp_path / "w.png")
-    args = ["grow", str(tmp_path / "w.png"), "--size", "96x32", "-o", str(tmp_path / "o.png"),
+    args = ["grow", str(tmp_path / "w.png"), "--size", "96x32", "--tile", "32x32", "-o", str(tmp_path / "o.png"),
             "--weights", tiny_weights, "--scales", "1", "--iterations", "2", "--precision", "fp32"]
     assert main(args + ["--max-tiles", "1"]) == 0
     assert "run again with --resume" in capsys.readouterr().out and not (tmp_path / "o.png").exists()

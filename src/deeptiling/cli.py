@@ -589,7 +589,9 @@ def _finish_tiled(args, session, result, outs: list[Path], location, missing: np
         store.remove(location)
     if not args.quiet:
         h, w = result.pixels.shape[:2]
-        print(f"wrote {_listed(outs)} ({w}x{h}, {len(result.tiles)} tiles); {result.seconds:.1f} s",
+        tiles = len(result.tiles)
+        print(f"wrote {_listed(outs)} ({w}x{h}, {'one window' if tiles == 1 else f'{tiles} tiles'}); "
+              f"{result.seconds:.1f} s",
               file=sys.stderr if args.json else sys.stdout)
     if not (args.report or args.json):
         return EXIT_OK

@@ -235,8 +235,9 @@ class GrowSpec:
     size: tuple[int, int] = option((1024, 1024), "output size, width x height", metavar="WxH")
     anchor: str = option("top-left", "where the exemplar sits in the output", tuple(ANCHORS))
     # Tiles are synthesized one at a time, each with the known pixels around it as context.
-    tile: tuple[int, int] | None = option(None, "tile size, width x height (default: the exemplar's size)",
-                                          metavar="WxH")
+    # An output that fits in one window (384x384) is made as one, with no tile border (`session.grow_tile`).
+    tile: tuple[int, int] | None = option(None, "tile size, width x height (default: the whole output up to "
+                                                "384x384, else the exemplar's size)", metavar="WxH")
 
     def __post_init__(self):
         object.__setattr__(self, "size", check_pair("size", self.size, "WIDTHxHEIGHT, positive integers"))

@@ -33,7 +33,9 @@ from .wang import BORDER, WangSet, complete_set, corner_blocks
 from .weights import load_weights
 
 FILL_TILE = (256, 256)
-FILL_ONE_WINDOW = 384
+# A grow or fill whose new pixels fit in this many pixels a side is made as one window (its statistics over
+# all of them at once), larger ones tile by tile.
+ONE_WINDOW = 384
 # Peak bytes per value the network outputs up to pool4, forward and backward, with the Gram rows and the
 # optimizer: measured 16 (128x256 canvas) and 11 (256x512) on the CPU in bf16; the larger is kept.
 MEMORY_PER_VALUE = 16
@@ -401,16 +403,18 @@ class Session:
             raise invalid("size", f"{width}x{height}", f"at least the exemplar's {ew}x{eh}")
         fx, fy = ANCHORS[spec.anchor]
         box = (round((width - ew) * fx), round((height - eh) * fy), ew, eh)
-        tile = spec.tile or (ew, eh)
+        tile = spec.tile or grow_tile((width, height), (ew, eh))
+        # The grid is aligned with the exemplar's corner, unless one tile covers the whole output.
+        origin = (0, 0) if tile == (width, height) else box[:2]
         stacked = self.material.pixels
         plan.check_job((width, height), tile, stacked.shape[2] * stacked.itemsize,
                        None if location is None or store.is_url(location) else Path(location))
         self._check_window((width, height), tile)
-        cells = [t for t in plan.grid((width, height), tile, box[:2]) if not _inside(t, box)]
+        cells = [t for t in plan.grid((width, height), tile, origin) if not _inside(t, box)]
         tiles = plan.grow_order(cells, box)
 
         def prepare(group) -> None:
-            canvas = store.Canvas.create(group, (height, width, stacked.shape[2]), stacked.dtype, tile, box[:2])
+            canvas = store.Canvas.create(group, (height, width, stacked.shape[2]), stacked.dtype, tile, origin)
             canvas.write(box, stacked, np.ones((eh, ew), bool))
 
         fingerprint = self._fingerprint("grow", spec, exemplar=store.digest(stacked))
@@ -440,7 +444,7 @@ class Session:
         rows, cols = np.nonzero(missing)
         hole = (int(cols.min()), int(rows.min()), int(cols.max() - cols.min() + 1), int(rows.max() - rows.min() + 1))
         # A hole that fits in one tile is filled in one window; larger ones in a grid from its corner.
-        tile = spec.tile or (hole[2:] if max(hole[2:]) <= FILL_ONE_WINDOW else FILL_TILE)
+        tile = spec.tile or (hole[2:] if max(hole[2:]) <= ONE_WINDOW else FILL_TILE)
         self._check_window((image.width, image.height), tile)
         tiles = plan.fill_order(
             [t for t in plan.grid((image.width, image.height), tile, hole[:2])
@@ -525,6 +529,19 @@ class Windows:
         layout = Layout(self.like.rgb_of(pixels), torch.from_numpy(known), torch.from_numpy(synth))
         rgb = session.synthesize(layout, self.extent, callback, seed=seed, closed=self.closed, tiled=True)
         self.like.encode_into(pixels, rgb, synth)
+
+
+def grow_tile(size: tuple[int, int], exemplar: tuple[int, int]) -> tuple[int, int]:
+    """A grow's default tile: the whole output where it fits in one window (`ONE_WINDOW`), else the exemplar's
+    size.
+
+    Departure (the paper grows tile by tile, each tile the exemplar's size): a tile's statistics are asked to
+    be one exemplar's, so every tile holds one exemplar's worth of each structure, and a non-stationary crop
+    (one red cloud in embark_2's 128 crop) shows the tile grid as one cloud per tile. Made as one window, the
+    new pixels share the exemplar's statistics between them, and no tile border exists to show."""
+    if max(size) <= ONE_WINDOW:
+        return size
+    return exemplar
 
 
 def _inside(tile: Box, box: Box) -> bool:
