@@ -20,7 +20,7 @@ from deeptiling.errors import InvalidParameter
 from deeptiling.metrics import grid_seams
 from deeptiling.statistics import gram
 from deeptiling.events import ignore
-from deeptiling.session import ONE_WINDOW, grow_tile
+from deeptiling.session import ONE_WINDOW, WHOLE_HISTOGRAM, grow_tile
 from deeptiling.plan import box_distance, fill_order, grid, grow_order, tile_seed, window_of
 from deeptiling.store import Canvas, Job, differences, open_job, write_output
 from deeptiling.synthesis import REGION_FADE
@@ -112,6 +112,27 @@ def test_a_default_grow_from_the_centre_is_one_window_around_the_exemplar(encode
     assert layout.size == (80, 96)
     assert layout.known.sum() == 32 * 32 and bool(layout.known[24:56, 32:64].all())
     assert bool((layout.synth == ~layout.known).all())
+
+
+def test_a_grow_made_as_one_window_weighs_its_histogram_more_unless_the_weight_is_given(encoder, monkeypatch):
+    seen = []
+
+    def record(layout, targets, network, compute, schedule, options, alpha, callback, seed, spectrum, shift,
+               histogram_at, *rest):
+        seen.append((schedule.histogram_weight, histogram_at(1).weight))
+        return layout.canvas
+
+    monkeypatch.setattr("deeptiling.session.synthesize", record)
+    image = stripes(32, 32)
+    Session(image, TINY, encoder=encoder).grow(GrowSpec((64, 64)))  # one window
+    assert seen == [(WHOLE_HISTOGRAM, WHOLE_HISTOGRAM)]
+    seen.clear()
+    Session(image, TINY, encoder=encoder).grow(GrowSpec((64, 64), tile=(32, 32)))  # three tiles
+    missing = np.zeros((32, 32), bool)
+    missing[8:24, 8:24] = True
+    Session(image, TINY, encoder=encoder).fill(from_array(image), missing)  # a fill in one window is not a grow
+    Session(image, dataclasses.replace(TINY, histogram_weight=2.0), encoder=encoder).grow(GrowSpec((64, 64)))
+    assert seen == [(1.0, 1.0)] * 4 + [(2.0, 2.0)]
 
 
 def test_every_grow_tile_starts_from_its_own_noise(encoder, monkeypatch):

@@ -36,6 +36,8 @@ FILL_TILE = (256, 256)
 # A grow or fill whose new pixels fit in this many pixels a side is made as one window (its statistics over
 # all of them at once), larger ones tile by tile.
 ONE_WINDOW = 384
+# The histogram weight of a grow made as one window, times the preset's (`Session.synthesize`, `whole`).
+WHOLE_HISTOGRAM = 4.0
 # Peak bytes per value the network outputs up to pool4, forward and backward, with the Gram rows and the
 # optimizer: measured 16 (128x256 canvas) and 11 (256x512) on the CPU in bf16; the larger is kept.
 MEMORY_PER_VALUE = 16
@@ -163,7 +165,7 @@ class Session:
         return float(gram_loss(grams, self.targets(1), LAYER_WEIGHTS))
 
     def synthesize(self, layout: Layout, extent: int, callback: Callback = ignore, seed: int | None = None,
-                   closed: bool = False, tiled: bool = False) -> Tensor:
+                   closed: bool = False, tiled: bool = False, whole: bool = False) -> Tensor:
         """Run the configured optimization on any layout; `extent` is the paper's c for the seam init.
         `seed` seeds the init's noise (default: the options' seed). `closed`: the new pixels are a large part
         of the window and surrounded by known ones (a tileable band, a Wang tile's interior); the region term
@@ -171,13 +173,21 @@ class Session:
         init auto is the seam init (the period init copied the same known edges into every Wang interior: the
         set's tiles came out alike). `tiled`: the window of a grow or fill tile, where the region term fades in
         from the known pixels (`synthesis.REGION_FADE`) and, unless `closed` (a Wang interior), the merged
-        term's target is the window's (`statistics.window_target`).
+        term's target is the window's (`statistics.window_target`). `whole`: the window is a whole grow
+        (`grow_tile`), whose histogram weight is WHOLE_HISTOGRAM times the preset's unless --histogram-weight
+        sets it.
 
         Departure, measured: in such layouts the region term makes the new pixels beside the known ones an
         outlier line (a Wang interior of embark_1: neighbouring-column steps of 11.2 two pixels inside the
         boundary against the texture's 5.3; 3.9-6.3 without the term, and the blue box outlines around every
         Wang interior were gone). It exists for windows where the new pixels are a small part, which closed
-        layouts are not."""
+        layouts are not.
+
+        Departure, measured (`whole`): one histogram for all of a grow's new pixels, eight exemplars' worth for
+        a 3 x 3 grow, let regions stray where others made up for them (embark_2's far corner dithered red and
+        pink; swd 1.64x the tiled grow's, median of five textures). At 4x the weight: swd 0.81x (1.01x the tiled
+        grow's), gram 1.00x, lbp 0.96x; embark_2's worst border 2.88 -> 1.77, but embark_5's 2.82 -> 3.70
+        (docs/benchmarks.md, "One window for a grow")."""
         alpha = self.options.alpha if self.options.alpha is not None else paper_alpha(extent)
         stages = [(s, n) for s, n in zip(self.schedule.scales, self.schedule.iterations) if self._usable(s)]
         schedule = dataclasses.replace(self.schedule, scales=tuple(s for s, _ in stages),
@@ -188,11 +198,15 @@ class Session:
                 schedule = dataclasses.replace(schedule, region_weight=0.0)
         if tiled:
             schedule = dataclasses.replace(schedule, region_fade=REGION_FADE, window_target=not closed)
+        if whole and self.options.histogram_weight is None:
+            schedule = dataclasses.replace(schedule, histogram_weight=WHOLE_HISTOGRAM * schedule.histogram_weight)
         try:
             rgb = synthesize(layout, self.targets, self.encoder, self.compute, schedule, self.options, alpha,
                              callback, self.options.seed if seed is None else seed, self._spectrum,
                              self._shift if self.shift_weight > 0 else None,
-                             self._histogram if schedule.histogram_weight > 0 else None,
+                             (lambda scale: dataclasses.replace(self._histogram(scale),
+                                                                weight=schedule.histogram_weight))
+                             if schedule.histogram_weight > 0 else None,
                              None if closed and self.options.init == "auto" else self.lattice,
                              self._dither if schedule.dither_weight > 0 else None)
         except (torch.OutOfMemoryError, MemoryError, RuntimeError) as e:
@@ -419,7 +433,7 @@ class Session:
 
         fingerprint = self._fingerprint("grow", spec, exemplar=store.digest(stacked))
         return self._tiled(location, resume, fingerprint, tiles, prepare, box, min(ew, eh), self.material, callback,
-                           max_tiles, client)
+                           max_tiles, client, whole=tile == (width, height))
 
     def fill(self, image: Material | Texture, missing: np.ndarray, spec: FillSpec = FillSpec(),
              location: store.Location | None = None, resume: bool = False, callback: Callback = ignore,
@@ -480,8 +494,9 @@ class Session:
         return store.digest(*(t.detach().float().cpu().numpy() for t in self.encoder.state_dict().values()))
 
     def _tiled(self, location, resume, fingerprint, tiles, prepare, box, extent, like, callback, max_tiles,
-               client) -> Tiled:
-        """Open (or resume) the job's store and run its tiles, each window synthesized as `like`'s format."""
+               client, whole: bool = False) -> Tiled:
+        """Open (or resume) the job's store and run its tiles, each window synthesized as `like`'s format
+        (`whole`: one window, the whole output of a grow)."""
         if max_tiles is not None and (isinstance(max_tiles, bool) or not isinstance(max_tiles, int) or max_tiles < 1):
             raise invalid("max_tiles", max_tiles, "a positive integer")
         start = time.perf_counter()
@@ -489,7 +504,8 @@ class Session:
         def run(where: store.Location) -> tuple[store.Canvas, bool]:
             job = store.open_job(where, fingerprint, resume, len(tiles), prepare)
             canvas = job.canvas
-            task = runner.TileJob(where, tuple(tiles), self.options.seed, Windows(self, like.format_only(), extent))
+            task = runner.TileJob(where, tuple(tiles), self.options.seed,
+                                  Windows(self, like.format_only(), extent, whole=whole))
             runner.run_tiles(task, plan.dependencies(tiles, canvas.shape[1::-1]), job.done(), callback, client,
                              max_tiles)
             return canvas, bool(job.done().all())
@@ -511,8 +527,8 @@ class Windows:
     exemplar and options, once, on its first window (loading the weights itself unless the session was given
     an encoder)."""
 
-    def __init__(self, session: Session, like: Material, extent: int, closed: bool = False):
-        self.like, self.extent, self.closed = like, extent, closed
+    def __init__(self, session: Session, like: Material, extent: int, closed: bool = False, whole: bool = False):
+        self.like, self.extent, self.closed, self.whole = like, extent, closed, whole
         self.exemplar, self.options = session.material, session.options
         self.known = None if session.known is None else session.known.numpy()
         self.encoder = session.encoder if session._encoder_given else None
@@ -527,7 +543,8 @@ class Windows:
             self._session = Session(self.exemplar, self.options, self.encoder, self.known)
         session = self._session
         layout = Layout(self.like.rgb_of(pixels), torch.from_numpy(known), torch.from_numpy(synth))
-        rgb = session.synthesize(layout, self.extent, callback, seed=seed, closed=self.closed, tiled=True)
+        rgb = session.synthesize(layout, self.extent, callback, seed=seed, closed=self.closed, tiled=True,
+                                 whole=self.whole)
         self.like.encode_into(pixels, rgb, synth)
 
 
