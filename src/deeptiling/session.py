@@ -33,8 +33,8 @@ from .wang import BORDER, WangSet, complete_set, corner_blocks
 from .weights import load_weights
 
 FILL_TILE = (256, 256)
-# A grow or fill whose new pixels fit in this many pixels a side is made as one window (its statistics over
-# all of them at once), larger ones tile by tile.
+# A grow whose output, or a fill whose hole's bounding box, fits in this many pixels a side is made as one
+# window (its statistics over all the new pixels at once); larger ones tile by tile.
 ONE_WINDOW = 384
 # The histogram weight of a grow made as one window, times the preset's (`Session.synthesize`, `whole`).
 WHOLE_HISTOGRAM = 4.0
@@ -419,7 +419,8 @@ class Session:
         box = (round((width - ew) * fx), round((height - eh) * fy), ew, eh)
         tile = spec.tile or grow_tile((width, height), (ew, eh))
         # The grid is aligned with the exemplar's corner, unless one tile covers the whole output.
-        origin = (0, 0) if tile == (width, height) else box[:2]
+        whole = tile == (width, height)
+        origin = (0, 0) if whole else box[:2]
         stacked = self.material.pixels
         plan.check_job((width, height), tile, stacked.shape[2] * stacked.itemsize,
                        None if location is None or store.is_url(location) else Path(location))
@@ -433,7 +434,7 @@ class Session:
 
         fingerprint = self._fingerprint("grow", spec, exemplar=store.digest(stacked))
         return self._tiled(location, resume, fingerprint, tiles, prepare, box, min(ew, eh), self.material, callback,
-                           max_tiles, client, whole=tile == (width, height))
+                           max_tiles, client, whole=whole)
 
     def fill(self, image: Material | Texture, missing: np.ndarray, spec: FillSpec = FillSpec(),
              location: store.Location | None = None, resume: bool = False, callback: Callback = ignore,
