@@ -1,17 +1,17 @@
 """The tile grid of a grow, old code against new, side by side in one run:
 
     .venv/bin/python benchmarks/grow_seams.py [--baseline /path/to/worktree-of-previous-main] [--all] [--size N] \
-        [--no-gravel] \
+        [--grid K] [--anchor top-left] [--no-gravel] \
         [--variant 'NAME=GROW FLAGS' ...]
 
 Grows the centre NxN (default 128) of scikit-image's `gravel` photo (a pebble texture, shipped with
 scikit-image) and of colour textures (--texture, repeatable, default the shared embark_2.jpg, red smoke; --all:
-every shared texture) to 3N x 3N: the default grow (tiles of the exemplar's size) of 3 x 3 tiles, the
-exemplar in the centre, with each version's default preset; each --variant (e.g. 'r0=--region-weight 0') grows
+every shared texture) to KN x KN (K = --grid, default 3), the exemplar at --anchor (default the centre;
+with an even K, top-left keeps it on the N px grid), with each version's default grow and preset; each --variant (e.g. 'r0=--region-weight 0') grows
 with this checkout and those flags too, as new-NAME. Every tile border is scored with this checkout's
 `evaluate --tile NxN` (the band seam score of docs/evaluate.md), and the pixels stuck at the end of the range
 (a channel at 0 or 255: the coloured fringes) are counted near the tile borders and elsewhere. The cost per
-tile is the command's seconds over 8 tiles, in units of one reference evaluation (benchmarks/common.py)
+tile is the command's seconds over K^2 - 1 tiles, in units of one reference evaluation (benchmarks/common.py)
 measured in the same run. Ends with each code's medians over the textures and its worst border.
 """
 
@@ -41,6 +41,8 @@ def main() -> None:
                         help="the shared textures' folder, for --all")
     parser.add_argument("--no-gravel", action="store_true", help="leave out scikit-image's gravel")
     parser.add_argument("--size", type=int, default=128, help="exemplar and tile side")
+    parser.add_argument("--grid", type=int, default=3, help="the output's side in tiles")
+    parser.add_argument("--anchor", default="center", help="where the exemplar sits (grow's --anchor)")
     parser.add_argument("--variant", action="append", default=[], metavar="NAME=FLAGS", type=variant,
                         help="also grow with this checkout and these flags, named new-NAME; repeatable")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "grow_seams")
@@ -60,7 +62,8 @@ def main() -> None:
     print("| texture | code | cost per tile | seam (mean) | seam median | seam worst | at the seam pair (median) "
           "| clipped, near borders | clipped, elsewhere |")
     print("|---|---|---|---|---|---|---|---|---|")
-    n = args.size
+    n, k = args.size, args.grid
+    tiles = k * k - 1
     paths = textures(args.textures) if args.all else args.texture or [args.textures / "embark_2.jpg"]
     results: dict[str, list[dict]] = {name: [] for name in versions}
     gravel = [] if args.no_gravel else [("gravel", skimage.data.gravel())]
@@ -75,8 +78,8 @@ def main() -> None:
             out = args.out / f"{label}_{name}.png"
             env = {**os.environ, "PYTHONPATH": str(src)}
             start = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "deeptiling.cli", "grow", str(exemplar), "--size", f"{3 * n}x{3 * n}",
-                            "--anchor", "center", "-o", str(out), "-q", *flags], env=env, check=True)
+            subprocess.run([sys.executable, "-m", "deeptiling.cli", "grow", str(exemplar), "--size", f"{k * n}x{k * n}",
+                            "--anchor", args.anchor, "-o", str(out), "-q", *flags], env=env, check=True)
             seconds = time.perf_counter() - start
             scored = subprocess.run([sys.executable, "-m", "deeptiling.cli", "evaluate", str(out), "--exemplar",
                                      str(exemplar), "--tile", f"{n}x{n}", "--json"], capture_output=True, text=True,
@@ -86,11 +89,11 @@ def main() -> None:
             m = e["metrics"]
             grown = deeptiling.load(out).pixels
             near = np.zeros(grown.shape[:2], bool)
-            for line in (n, 2 * n):  # the tile borders, 4 px either side
+            for line in range(n, k * n, n):  # the tile borders, 4 px either side
                 near[:, line - 4: line + 4] = near[line - 4: line + 4] = True
-            results[name].append({"cost": seconds / 8 / unit, **{k: m[k] for k in ("seam", "seam_worst", "gram",
+            results[name].append({"cost": seconds / tiles / unit, **{k: m[k] for k in ("seam", "seam_worst", "gram",
                                                                                    "swd", "lbp")}})
-            print(f"| {label} | {name} | {seconds / 8 / unit:.1f} | {m['seam']:.2f} | {m['seam_median']:.2f} | "
+            print(f"| {label} | {name} | {seconds / tiles / unit:.1f} | {m['seam']:.2f} | {m['seam_median']:.2f} | "
                   f"{m['seam_worst']:.2f} | {at:.2f} | {clipped(grown, near):.4f} | {clipped(grown, ~near):.4f} |",
                   flush=True)
         pixels = deeptiling.load(exemplar).pixels

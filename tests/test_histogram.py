@@ -71,7 +71,7 @@ def test_a_merged_histogram_pulls_the_new_pixels_to_the_colours_the_known_ones_l
     known[:, :24] = True
     canvas = torch.where(known, torch.zeros(3, 48, 48), torch.full((3, 48, 48), 0.5))
     layout = Layout(canvas, known, ~known, wrap=True)
-    term = session._histogram(1)
+    term = session._histogram(1, 1.0)
     directions = histogram_directions(3)
 
     def objective(merged: bool) -> Objective:
@@ -117,8 +117,7 @@ def test_the_objective_adds_the_weighted_histogram_loss_of_the_new_pixels(encode
     layout = extend_layout(session.exemplar, ExtendSpec("right")).layout
     layout = Layout(torch.where(layout.known, layout.canvas, torch.rand(layout.canvas.shape)), layout.known,
                     layout.synth)
-    term = session._histogram(1)
-    assert term.weight == 1.0  # the fast preset's
+    term = session._histogram(1, 1.0)
     directions = histogram_directions(3)
     assert torch.equal(term.sorted, (directions @ session.exemplar.flatten(1)).sort(1).values)
     with_term = Objective(layout, session.targets(1), session.encoder, session.compute, histogram=term)
@@ -138,7 +137,7 @@ def test_a_fill_s_histogram_is_that_of_the_known_pixels(encoder):
     session = Session(stripes(), TINY, encoder=encoder, known=known)
     pixels = session.exemplar[:, :, :24].flatten(1)
     directions = histogram_directions(3)
-    assert torch.equal(session._histogram(1).sorted, (directions @ pixels).sort(1).values)
+    assert torch.equal(session._histogram(1, 1.0).sorted, (directions @ pixels).sort(1).values)
 
 
 def test_the_term_pulls_the_new_pixels_towards_the_exemplar_s_colours(encoder):
@@ -147,7 +146,7 @@ def test_the_term_pulls_the_new_pixels_towards_the_exemplar_s_colours(encoder):
         session = Session(stripes(), options, encoder=encoder)
         result = session.extend(ExtendSpec("right"))
         tile = result.rgb[:, :, 48:].flatten(1)
-        term = session._histogram(1)
+        term = session._histogram(1, 1.0)
         return float(histogram_loss(tile, term.directions, term.sorted))
     assert distance(10.0) < 0.5 * distance(0.0)
 

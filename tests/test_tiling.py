@@ -18,12 +18,15 @@ from deeptiling.cli import main
 from deeptiling.config import ANCHORS, FillSpec, GrowSpec, WangSpec
 from deeptiling.errors import InvalidParameter
 from deeptiling.metrics import grid_seams
-from deeptiling.statistics import gram
+from deeptiling.statistics import gram, reached
 from deeptiling.events import ignore
-from deeptiling.session import ONE_WINDOW, WHOLE_HISTOGRAM, grow_tile
+from deeptiling.config import ONE_WINDOW
+from deeptiling.session import GUIDE_OVERLAP, WHOLE_HISTOGRAM, grow_tile
 from deeptiling.plan import box_distance, fill_order, grid, grow_order, tile_seed, window_of
 from deeptiling.store import Canvas, Job, differences, open_job, write_output
-from deeptiling.synthesis import REGION_FADE
+from deeptiling.events import StageStarted
+from deeptiling.layouts import extend_layout
+from deeptiling.synthesis import REGION_FADE, Layout, Objective
 
 
 def test_grid_covers_the_canvas_aligned_to_the_origin():
@@ -133,6 +136,102 @@ def test_a_grow_made_as_one_window_weighs_its_histogram_more_unless_the_weight_i
     Session(image, TINY, encoder=encoder).fill(from_array(image), missing)  # a fill in one window is not a grow
     Session(image, dataclasses.replace(TINY, histogram_weight=2.0), encoder=encoder).grow(GrowSpec((64, 64)))
     assert seen == [(1.0, 1.0)] * 4 + [(2.0, 2.0)]
+
+
+GUIDED = dataclasses.replace(TINY, scales=(2, 1), iterations=(2, 2))
+
+
+def test_a_tiled_grow_s_guide_is_its_finest_coarse_stage_that_fits_one_window(encoder):
+    session = Session(stripes(128, 128), dataclasses.replace(TINY, scales=(4, 2, 1), iterations=(1, 1, 1)),
+                      encoder=encoder)
+    assert session.guide_scale((2 * ONE_WINDOW, 200)) == 2  # 384 px a side at scale 2
+    assert session.guide_scale((2 * ONE_WINDOW + 2, 200)) == 4
+    assert session.guide_scale((4 * ONE_WINDOW + 4, 200)) is None  # too large even at the coarsest stage
+    assert Session(stripes(128, 128), TINY, encoder=encoder).guide_scale((512, 512)) is None  # no coarse stage
+    # a stage the exemplar is too small for (32 px at scale 4) is no guide
+    assert Session(stripes(64, 64), dataclasses.replace(TINY, scales=(4, 2, 1), iterations=(1, 1, 1)),
+                   encoder=encoder).guide_scale((1000, 200)) is None
+
+
+def _stages(events) -> list[int]:
+    return [e.scale for e in events if isinstance(e, StageStarted)]
+
+
+def test_a_guide_stops_at_its_scale_and_comes_back_at_full_resolution(encoder):
+    session = Session(stripes(64, 64), GUIDED, encoder=encoder)
+    layout = extend_layout(session.exemplar, ExtendSpec("right")).layout
+    events = []
+    rgb = session.synthesize(layout, 64, events.append, finest=2)
+    assert _stages(events) == [2]
+    assert rgb.shape == layout.canvas.shape
+    assert torch.equal(rgb[:, layout.known], layout.canvas[:, layout.known])
+    assert rgb[:, layout.synth].std() > 0.01  # synthesized, not left at the canvas's zeros
+
+
+def test_a_guided_window_starts_from_its_canvas_and_runs_only_the_finer_stages(encoder):
+    # No time to optimize: what comes back is the start, the canvas's own pixels with a guide, the init without.
+    options = dataclasses.replace(GUIDED, time_limit=1e-9, seam_correction=False)
+    session = Session(stripes(64, 64), options, encoder=encoder)
+    layout = extend_layout(session.exemplar, ExtendSpec("right")).layout
+    canvas = torch.where(layout.synth, torch.full_like(layout.canvas, 0.3), layout.canvas)
+    layout = dataclasses.replace(layout, canvas=canvas)
+    events = []
+    guided = session.synthesize(layout, 64, events.append, guided=2)
+    assert _stages(events) == [1]
+    assert torch.allclose(guided[:, layout.synth], torch.tensor(0.3))
+    events.clear()
+    unguided = session.synthesize(layout, 64, events.append)
+    assert _stages(events) == [2, 1]
+    assert not torch.allclose(unguided[:, layout.synth], torch.tensor(0.3), atol=0.05)
+
+
+def test_a_guided_window_shows_the_guide_beyond_its_tile_instead_of_a_mirror(encoder):
+    session = Session(stripes(32, 32), TINY, encoder=encoder)
+    known = torch.zeros(48, 64, dtype=torch.bool)
+    known[:, :16] = True
+    synth = torch.zeros_like(known)
+    synth[:, 16:40] = True  # the last 24 columns: a tile still to come
+    layout = Layout(torch.rand(3, 48, 64), known, synth)
+    mirrored = Objective(layout, session.targets(1), session.encoder, session.compute)
+    guided = Objective(layout, session.targets(1), session.encoder, session.compute, mirror=False)
+    free = mirrored.values(layout.canvas)
+    assert torch.equal(guided.image(free)[:, :, 40:], layout.canvas[:, :, 40:])
+    assert torch.equal(mirrored.image(free)[:, :, 40], layout.canvas[:, :, 39])  # the valid pixels mirrored
+
+
+def test_a_tiled_grow_makes_its_guide_first_and_its_tiles_from_it(encoder, monkeypatch):
+    calls = []
+    synthesize = Session.synthesize
+
+    def spy(self, layout, *args, **kwargs):
+        rgb = synthesize(self, layout, *args, **kwargs)
+        calls.append((layout, kwargs.get("finest", 1), kwargs.get("guided"), rgb))
+        return rgb
+
+    monkeypatch.setattr(Session, "synthesize", spy)
+    ex = stripes(64, 64)
+    events = []
+    r = Session(ex, GUIDED, encoder=encoder).grow(GrowSpec((128, 128), tile=(64, 64)), callback=events.append)
+    (layout, finest, guided, guide), *tiles = calls
+    assert (finest, guided) == (2, None) and layout.size == (128, 128)  # the whole output, as one window
+    assert bool(layout.known[:64, :64].all()) and int(layout.known.sum()) == 64 * 64
+    assert len(tiles) == 3 and all((f, g) == (1, 2) for _, f, g, _ in tiles)
+    assert _stages(events) == [2, 1, 1, 1]
+    first, second = (tiles[i][0] for i in (0, 1))  # whole canvases: the margin reaches every edge
+    assert first.size == (128, 128)
+    # Each starts from the guide (in the canvas's 8 bits) and synthesizes GUIDE_OVERLAP pixels beyond its tile.
+    x, y, w, h = r.tiles[0]
+    tile = torch.zeros(128, 128, dtype=torch.bool)
+    tile[y: y + h, x: x + w] = True
+    assert torch.equal(first.synth, reached(tile, GUIDE_OVERLAP, 1) & ~first.known)
+    assert torch.allclose(first.canvas[:, first.synth], guide[:, first.synth], atol=0.5 / 255 + 1e-6)
+    # Only the tile is kept: the next one's new pixels are the guide still, also where the first overlapped them.
+    assert bool((first.synth & second.synth).any())
+    assert torch.allclose(second.canvas[:, second.synth], guide[:, second.synth], atol=0.5 / 255 + 1e-6)
+    assert np.array_equal(r.pixels[:64, :64], ex)
+    calls.clear()
+    Session(ex, GUIDED, encoder=encoder).grow(GrowSpec((128, 128), tile=(64, 64), guide=False))
+    assert [(f, g) for _, f, g, _ in calls] == [(1, None)] * 3
 
 
 def test_every_grow_tile_starts_from_its_own_noise(encoder, monkeypatch):

@@ -110,6 +110,7 @@ class Progress:
         if self.quiet:
             return
         if isinstance(event, TiledJobStarted):
+            self.close()  # a grow's guide ran before its tiles, with a bar per scale
             self.tiles = tqdm(total=event.tiles, initial=event.done, unit="tile", desc="tiles", dynamic_ncols=True,
                               file=sys.stderr)
         elif isinstance(event, TileStarted):

@@ -228,6 +228,13 @@ def _check_tile(value) -> tuple[int, int]:
     return tile
 
 
+# A grow whose output, or a fill whose hole's bounding box, fits in this many pixels a side is made as one
+# window (its statistics over all the new pixels at once); larger ones tile by tile.
+ONE_WINDOW = 384
+# A fill's tile where the hole does not fit one window.
+FILL_TILE = (256, 256)
+
+
 @dataclass(frozen=True)
 class GrowSpec:
     """The output of `grow` and how it is cut into tiles."""
@@ -235,9 +242,13 @@ class GrowSpec:
     size: tuple[int, int] = option((1024, 1024), "output size, width x height", metavar="WxH")
     anchor: str = option("top-left", "where the exemplar sits in the output", tuple(ANCHORS))
     # Tiles are synthesized one at a time, each with the known pixels around it as context.
-    # An output that fits in one window (384x384) is made as one, with no tile border (`session.grow_tile`).
+    # An output that fits in one window (ONE_WINDOW) is made as one, with no tile border (`session.grow_tile`).
     tile: tuple[int, int] | None = option(None, "tile size, width x height (default: the whole output up to "
-                                                "384x384, else the exemplar's size)", metavar="WxH")
+                                                f"{ONE_WINDOW}x{ONE_WINDOW}, else the exemplar's size)",
+                                          metavar="WxH")
+    # A tiled grow's coarse stages, where the whole output fits one window at their scale (`Session.grow`).
+    guide: bool = option(True, "make the coarse stages of a tiled grow for the whole output at once, where they "
+                               "fit one window, and the tiles from that guide (off: each tile from its own init)")
 
     def __post_init__(self):
         object.__setattr__(self, "size", check_pair("size", self.size, "WIDTHxHEIGHT, positive integers"))
@@ -253,8 +264,8 @@ class FillSpec:
     # With a mask image: pixels at least half white are missing. With alpha: pixels not fully opaque.
     invert_mask: bool = option(False, "missing pixels are black in the mask rather than white")
     tile: tuple[int, int] | None = option(
-        None, "tile size, width x height (default: the hole's bounding box up to 384x384, else 256x256)",
-        metavar="WxH")
+        None, f"tile size, width x height (default: the hole's bounding box up to {ONE_WINDOW}x{ONE_WINDOW}, "
+              f"else {FILL_TILE[0]}x{FILL_TILE[1]})", metavar="WxH")
 
     def __post_init__(self):
         if self.tile is not None:

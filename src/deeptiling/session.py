@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from . import plan, runner, store
-from .config import ANCHORS, ExtendSpec, FillSpec, GrowSpec, Options, TileableSpec, WangSpec
+from .config import ANCHORS, FILL_TILE, ONE_WINDOW, ExtendSpec, FillSpec, GrowSpec, Options, TileableSpec, WangSpec
 from .encoder import Encoder
 from .errors import DeeptilingError, invalid
 from .events import Callback, TileFinished, TileStarted, ignore
@@ -32,10 +32,8 @@ from .texture import Texture
 from .wang import BORDER, WangSet, complete_set, corner_blocks
 from .weights import load_weights
 
-FILL_TILE = (256, 256)
-# A grow whose output, or a fill whose hole's bounding box, fits in this many pixels a side is made as one
-# window (its statistics over all the new pixels at once); larger ones tile by tile.
-ONE_WINDOW = 384
+# Pixels of the guide beyond a guided tile synthesized with it and thrown away (`Windows`).
+GUIDE_OVERLAP = 16
 # The histogram weight of a grow made as one window, times the preset's (`Session.synthesize`, `whole`).
 WHOLE_HISTOGRAM = 4.0
 # Peak bytes per value the network outputs up to pool4, forward and backward, with the Gram rows and the
@@ -119,7 +117,7 @@ class Session:
                                             "was found in this one (use auto or seam)")
         self._targets: dict[int, dict[str, Tensor]] = {}
         self._shift_targets: dict[int, dict] = {}
-        self._histograms: dict[int, HistogramTerm] = {}
+        self._histograms: dict[int, tuple[Tensor, Tensor]] = {}  # scale -> (directions, sorted projections)
 
     @property
     def init(self) -> str:
@@ -165,7 +163,8 @@ class Session:
         return float(gram_loss(grams, self.targets(1), LAYER_WEIGHTS))
 
     def synthesize(self, layout: Layout, extent: int, callback: Callback = ignore, seed: int | None = None,
-                   closed: bool = False, tiled: bool = False, whole: bool = False) -> Tensor:
+                   closed: bool = False, tiled: bool = False, whole: bool = False, finest: int = 1,
+                   guided: int | None = None) -> Tensor:
         """Run the configured optimization on any layout; `extent` is the paper's c for the seam init.
         `seed` seeds the init's noise (default: the options' seed). `closed`: the new pixels are a large part
         of the window and surrounded by known ones (a tileable band, a Wang tile's interior); the region term
@@ -175,7 +174,8 @@ class Session:
         from the known pixels (`synthesis.REGION_FADE`) and, unless `closed` (a Wang interior), the merged
         term's target is the window's (`statistics.window_target`). `whole`: the window is a whole grow
         (`grow_tile`), whose histogram weight is WHOLE_HISTOGRAM times the preset's unless --histogram-weight
-        sets it.
+        sets it. `finest` > 1: a grow's guide, the stages down to that scale alone, upsampled; `guided`: the
+        canvas holds a guide made down to that scale, and only the finer stages run, from it (`grow`).
 
         Departure, measured: in such layouts the region term makes the new pixels beside the known ones an
         outlier line (a Wang interior of embark_1: neighbouring-column steps of 11.2 two pixels inside the
@@ -189,7 +189,8 @@ class Session:
         grow's), gram 1.00x, lbp 0.96x; embark_2's worst border 2.88 -> 1.77, but embark_5's 2.82 -> 3.70
         (docs/benchmarks.md, "One window for a grow")."""
         alpha = self.options.alpha if self.options.alpha is not None else paper_alpha(extent)
-        stages = [(s, n) for s, n in zip(self.schedule.scales, self.schedule.iterations) if self._usable(s)]
+        stages = [(s, n) for s, n in zip(self.schedule.scales, self.schedule.iterations)
+                  if self._usable(s) and (guided is None or s < guided)]
         schedule = dataclasses.replace(self.schedule, scales=tuple(s for s, _ in stages),
                                        iterations=tuple(n for _, n in stages))
         if closed:
@@ -204,11 +205,10 @@ class Session:
             rgb = synthesize(layout, self.targets, self.encoder, self.compute, schedule, self.options, alpha,
                              callback, self.options.seed if seed is None else seed, self._spectrum,
                              self._shift if self.shift_weight > 0 else None,
-                             (lambda scale: dataclasses.replace(self._histogram(scale),
-                                                                weight=schedule.histogram_weight))
+                             (lambda scale: self._histogram(scale, schedule.histogram_weight))
                              if schedule.histogram_weight > 0 else None,
                              None if closed and self.options.init == "auto" else self.lattice,
-                             self._dither if schedule.dither_weight > 0 else None)
+                             self._dither if schedule.dither_weight > 0 else None, finest, guided is not None)
         except (torch.OutOfMemoryError, MemoryError, RuntimeError) as e:
             if not isinstance(e, (torch.OutOfMemoryError, MemoryError)) and "alloc" not in str(e).lower():
                 raise
@@ -233,16 +233,15 @@ class Session:
             self._shift_targets[scale] = targets
         return ShiftTerm(self._shift_targets[scale], self.shift_weight)
 
-    def _histogram(self, scale: int) -> HistogramTerm:
-        """The histogram term at downsampling factor `scale`: the exemplar's (known) pixels there, projected on
-        `histogram_directions` and sorted; computed once per scale."""
+    def _histogram(self, scale: int, weight: float) -> HistogramTerm:
+        """The histogram term of `weight` at downsampling factor `scale`: the exemplar's (known) pixels there,
+        projected on `histogram_directions` and sorted; computed once per scale."""
         if scale not in self._histograms:
             exemplar, known = self._exemplar_at(scale)
             pixels = exemplar.flatten(1) if known is None else exemplar.flatten(1)[:, known.flatten()]
             directions = histogram_directions(pixels.shape[0])
-            self._histograms[scale] = HistogramTerm(directions, (directions @ pixels).sort(1).values,
-                                                    self.schedule.histogram_weight)
-        return self._histograms[scale]
+            self._histograms[scale] = directions, (directions @ pixels).sort(1).values
+        return HistogramTerm(*self._histograms[scale], weight)
 
     def _dither(self, scale: int) -> DitherTerm:
         """The dither term at downsampling factor `scale`: the exemplar's (known) pixels' dither energy there."""
@@ -420,6 +419,7 @@ class Session:
         tile = spec.tile or grow_tile((width, height), (ew, eh))
         # The grid is aligned with the exemplar's corner, unless one tile covers the whole output.
         whole = tile == (width, height)
+        guide = self.guide_scale((width, height)) if spec.guide and not whole else None
         origin = (0, 0) if whole else box[:2]
         stacked = self.material.pixels
         plan.check_job((width, height), tile, stacked.shape[2] * stacked.itemsize,
@@ -430,11 +430,38 @@ class Session:
 
         def prepare(group) -> None:
             canvas = store.Canvas.create(group, (height, width, stacked.shape[2]), stacked.dtype, tile, origin)
-            canvas.write(box, stacked, np.ones((eh, ew), bool))
+            if guide is None:
+                canvas.write(box, stacked, np.ones((eh, ew), bool))
+            else:
+                canvas.write((0, 0, width, height), *self._guide((width, height), box, guide, callback))
 
         fingerprint = self._fingerprint("grow", spec, exemplar=store.digest(stacked))
         return self._tiled(location, resume, fingerprint, tiles, prepare, box, min(ew, eh), self.material, callback,
-                           max_tiles, client, whole=whole)
+                           max_tiles, client, whole=whole, guide=guide)
+
+    def guide_scale(self, size: tuple[int, int]) -> int | None:
+        """The scale of a tiled grow's guide: the finest coarse stage at which the whole output of `size` (w, h)
+        fits one window (`ONE_WINDOW`); None if none does."""
+        fits = [s for s in self.schedule.scales if s > 1 and self._usable(s) and max(size) // s <= ONE_WINDOW]
+        return min(fits, default=None)
+
+    def _guide(self, size: tuple[int, int], box: Box, scale: int, callback: Callback) -> tuple[np.ndarray, np.ndarray]:
+        """A grow's canvas and known mask, its new pixels the guide: the stages down to `scale` of the whole
+        output as one window (as a grow that fits one), upsampled.
+
+        Departure (the paper grows tile by tile): tiles made each from its own init place their structures
+        each on its own, one exemplar's worth per tile, and a cloud that one tile ends is not continued by the
+        next (the grid of the twentieth session's section in docs/benchmarks.md). From a shared guide the tiles
+        only refine structure that is already placed across their borders."""
+        (width, height), (x, y, w, h) = size, box
+        pixels = np.zeros((height, width, self.material.pixels.shape[2]), self.material.pixels.dtype)
+        pixels[y: y + h, x: x + w] = self.material.pixels
+        known = np.zeros((height, width), bool)
+        known[y: y + h, x: x + w] = True
+        layout = Layout(self.material.rgb_of(pixels), torch.from_numpy(known), torch.from_numpy(~known))
+        rgb = self.synthesize(layout, min(w, h), callback, whole=True, finest=scale)
+        self.material.encode_into(pixels, rgb, ~known)
+        return pixels, known
 
     def fill(self, image: Material | Texture, missing: np.ndarray, spec: FillSpec = FillSpec(),
              location: store.Location | None = None, resume: bool = False, callback: Callback = ignore,
@@ -495,9 +522,10 @@ class Session:
         return store.digest(*(t.detach().float().cpu().numpy() for t in self.encoder.state_dict().values()))
 
     def _tiled(self, location, resume, fingerprint, tiles, prepare, box, extent, like, callback, max_tiles,
-               client, whole: bool = False) -> Tiled:
+               client, whole: bool = False, guide: int | None = None) -> Tiled:
         """Open (or resume) the job's store and run its tiles, each window synthesized as `like`'s format
-        (`whole`: one window, the whole output of a grow)."""
+        (`whole`: one window, the whole output of a grow; `guide`: the canvas holds a guide down to that
+        scale)."""
         if max_tiles is not None and (isinstance(max_tiles, bool) or not isinstance(max_tiles, int) or max_tiles < 1):
             raise invalid("max_tiles", max_tiles, "a positive integer")
         start = time.perf_counter()
@@ -506,7 +534,7 @@ class Session:
             job = store.open_job(where, fingerprint, resume, len(tiles), prepare)
             canvas = job.canvas
             task = runner.TileJob(where, tuple(tiles), self.options.seed,
-                                  Windows(self, like.format_only(), extent, whole=whole))
+                                  Windows(self, like.format_only(), extent, whole=whole, guide=guide))
             runner.run_tiles(task, plan.dependencies(tiles, canvas.shape[1::-1]), job.done(), callback, client,
                              max_tiles)
             return canvas, bool(job.done().all())
@@ -528,8 +556,9 @@ class Windows:
     exemplar and options, once, on its first window (loading the weights itself unless the session was given
     an encoder)."""
 
-    def __init__(self, session: Session, like: Material, extent: int, closed: bool = False, whole: bool = False):
-        self.like, self.extent, self.closed, self.whole = like, extent, closed, whole
+    def __init__(self, session: Session, like: Material, extent: int, closed: bool = False, whole: bool = False,
+                 guide: int | None = None):
+        self.like, self.extent, self.closed, self.whole, self.guide = like, extent, closed, whole, guide
         self.exemplar, self.options = session.material, session.options
         self.known = None if session.known is None else session.known.numpy()
         self.encoder = session.encoder if session._encoder_given else None
@@ -543,9 +572,15 @@ class Windows:
         if self._session is None:
             self._session = Session(self.exemplar, self.options, self.encoder, self.known)
         session = self._session
-        layout = Layout(self.like.rgb_of(pixels), torch.from_numpy(known), torch.from_numpy(synth))
+        made = torch.from_numpy(synth)
+        if self.guide is not None:
+            # Departure (guided tiles): the tile and GUIDE_OVERLAP pixels of the guide beyond it are synthesized,
+            # the tile alone kept, so that the edge a window leaves beside pixels it does not score (a light
+            # line, one or two pixels) falls outside the tile, in pixels the next tile makes again from the guide.
+            made = reached(made, GUIDE_OVERLAP, 1) & ~torch.from_numpy(known)
+        layout = Layout(self.like.rgb_of(pixels), torch.from_numpy(known), made)
         rgb = session.synthesize(layout, self.extent, callback, seed=seed, closed=self.closed, tiled=True,
-                                 whole=self.whole)
+                                 whole=self.whole, guided=self.guide)
         self.like.encode_into(pixels, rgb, synth)
 
 

@@ -196,7 +196,7 @@ class Objective:
                  region_weight: float = 0.0, spectrum: SpectrumTerm | None = None,
                  region_fade: float = 0.0, shift: ShiftTerm | None = None,
                  histogram: HistogramTerm | None = None, window: bool = False, dither: DitherTerm | None = None,
-                 merged_histogram: bool = False):
+                 merged_histogram: bool = False, mirror: bool = True):
         self.layout = layout
         self.region_weight = region_weight
         # Departure (regular textures): Liu et al.'s spectrum term on the new tile, weighted by how regular
@@ -214,10 +214,11 @@ class Objective:
         # about the valid region's boundary at every evaluation, as the encoder's reflect padding does at the
         # canvas's edge. Before, they held the init's noise, which the new pixels beside it were optimized
         # against: the lines and coloured fringes along the borders of grown tiles. On a torus the mirror
-        # reaches across the edges.
+        # reaches across the edges. Without `mirror` (a guided window, whose tiles still to come hold the guide:
+        # `synthesize`) they keep their values: the convolutions beside the new pixels see the guide go on.
         self.outside = None
         moving = layout.synth  # the pixels the free variable reaches
-        if layout.valid.any() and not bool(layout.valid.all()):
+        if mirror and layout.valid.any() and not bool(layout.valid.all()):
             source, _ = mirror_source(layout.valid, layout.wrap)
             self.outside = ((~layout.valid).to(device), source.to(device))
             moving = layout.synth | layout.synth.flatten()[source].view_as(layout.synth)
@@ -400,7 +401,8 @@ def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator,
 
 def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, schedule: Schedule,
                options: Options, alpha: float, callback: Callback, seed: int, spectrum_at=None,
-               shift_at=None, histogram_at=None, lattice: np.ndarray | None = None, dither_at=None) -> Tensor:
+               shift_at=None, histogram_at=None, lattice: np.ndarray | None = None, dither_at=None,
+               finest: int = 1, guided: bool = False) -> Tensor:
     """Optimize `layout`'s synthesized pixels coarse to fine; returns the full-resolution canvas.
 
     `targets_at(scale)` gives the exemplar's Gram matrices at that downsampling factor, `spectrum_at(stage,
@@ -412,16 +414,23 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
     gradient-domain seam correction. `seed` seeds the init's noise. `lattice`, if given (the exemplar's
     period basis in full-resolution pixels, where the init is `period`), starts the coarsest stage from the
     period init (`initial`); otherwise `options.init` is noise, or the seam init.
+
+    A grow's guide (`Session.grow`): with `finest` > 1 the stages finer than it are left out and the last
+    stage's result comes back upsampled to full resolution, uncorrected; with `guided` the layout's canvas
+    already holds such a guide in its synthesized pixels, and the first stage starts from it instead of the
+    init.
     """
     generator = torch.Generator().manual_seed(seed)
     start = time.perf_counter()
     deadline = start + options.time_limit if options.time_limit else None
     stages = [(s, n) for s, n in zip(schedule.scales, schedule.iterations)
-              if min(layout.size) // s >= encoder.min_size or s == 1]
+              if (min(layout.size) // s >= encoder.min_size or s == 1) and s >= finest]
     current: Tensor | None = None
     for index, (scale, iterations) in enumerate(stages):
         stage = layout.at_scale(scale)
-        if current is None:
+        if current is None and guided:
+            free = stage.canvas
+        elif current is None:
             # Departure: at a coarse stage alpha is per coarse pixel, i.e. the same physical distance.
             free = initial(stage, options.init, alpha * scale, generator,
                            None if lattice is None else lattice / scale)
@@ -434,9 +443,10 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
         objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight,
                               None if spectrum_at is None else spectrum_at(stage, scale), schedule.region_fade,
-                              None if shift_at is None or index else shift_at(scale),  # see SHIFT_LAYERS
+                              None if shift_at is None or index or guided else shift_at(scale),  # see SHIFT_LAYERS
                               None if histogram_at is None else histogram_at(scale), schedule.window_target,
-                              None if dither_at is None else dither_at(scale), schedule.merged_histogram)
+                              None if dither_at is None else dither_at(scale), schedule.merged_histogram,
+                              mirror=not guided)
         values = objective.values(free.to(compute.device))
         if deadline is None or time.perf_counter() < deadline:
             values = _optimize(objective, values, schedule, iterations,
@@ -444,6 +454,9 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
                                                               time.perf_counter() - start)),
                                deadline)
         current, previous = objective.image(values).detach().cpu(), stage
+    if finest > 1:
+        return torch.where(layout.known, layout.canvas,
+                           upsample_synthesized(current, previous.synth, layout.size, layout.wrap))
     result = torch.where(layout.known, layout.canvas, current)
     if schedule.seam_correction:
         # Departure (seam fix): the Gram loss hardly sees one bad column, so the cut the optimization leaves
