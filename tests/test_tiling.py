@@ -144,13 +144,14 @@ GUIDED = dataclasses.replace(TINY, scales=(2, 1), iterations=(2, 2))
 def test_a_tiled_grow_s_guide_is_its_finest_coarse_stage_that_fits_one_window(encoder):
     session = Session(stripes(128, 128), dataclasses.replace(TINY, scales=(4, 2, 1), iterations=(1, 1, 1)),
                       encoder=encoder)
-    assert session.guide_scale((2 * ONE_WINDOW, 200)) == 2  # 384 px a side at scale 2
-    assert session.guide_scale((2 * ONE_WINDOW + 2, 200)) == 4
+    assert session.guide_scale((512, 200)) == 4  # the coarsest stage, though scale 2 would fit too
+    assert session.guide_scale((4 * ONE_WINDOW, 200)) == 4  # 384 px a side at scale 4
     assert session.guide_scale((4 * ONE_WINDOW + 4, 200)) is None  # too large even at the coarsest stage
     assert Session(stripes(128, 128), TINY, encoder=encoder).guide_scale((512, 512)) is None  # no coarse stage
-    # a stage the exemplar is too small for (32 px at scale 4) is no guide
-    assert Session(stripes(64, 64), dataclasses.replace(TINY, scales=(4, 2, 1), iterations=(1, 1, 1)),
-                   encoder=encoder).guide_scale((1000, 200)) is None
+    # a stage the exemplar is too small for (16 px at scale 4) is left out: the next one guides
+    small = Session(stripes(64, 64), dataclasses.replace(TINY, scales=(4, 2, 1), iterations=(1, 1, 1)),
+                    encoder=encoder)
+    assert small.guide_scale((2 * ONE_WINDOW, 200)) == 2 and small.guide_scale((2 * ONE_WINDOW + 2, 200)) is None
 
 
 def _stages(events) -> list[int]:
@@ -168,8 +169,9 @@ def test_a_guide_stops_at_its_scale_and_comes_back_at_full_resolution(encoder):
     assert rgb[:, layout.synth].std() > 0.01  # synthesized, not left at the canvas's zeros
 
 
-def test_a_guided_window_starts_from_its_canvas_and_runs_only_the_finer_stages(encoder):
-    # No time to optimize: what comes back is the start, the canvas's own pixels with a guide, the init without.
+def test_a_guided_window_starts_from_the_seam_init_fading_into_its_guide_and_runs_only_the_finer_stages(encoder):
+    # No time to optimize: what comes back is the start, eq. (3)'s mirror fading into the canvas's own pixels
+    # with a guide, into noise without.
     options = dataclasses.replace(GUIDED, time_limit=1e-9, seam_correction=False)
     session = Session(stripes(64, 64), options, encoder=encoder)
     layout = extend_layout(session.exemplar, ExtendSpec("right")).layout
@@ -178,11 +180,12 @@ def test_a_guided_window_starts_from_its_canvas_and_runs_only_the_finer_stages(e
     events = []
     guided = session.synthesize(layout, 64, events.append, guided=2)
     assert _stages(events) == [1]
-    assert torch.allclose(guided[:, layout.synth], torch.tensor(0.3))
+    assert torch.equal(guided[:, :, 64], layout.canvas[:, :, 63])  # the mirror, next to the seam
+    assert torch.allclose(guided[:, :, 84:], torch.tensor(0.3), atol=1e-3)  # the guide, 20 px on
     events.clear()
     unguided = session.synthesize(layout, 64, events.append)
     assert _stages(events) == [2, 1]
-    assert not torch.allclose(unguided[:, layout.synth], torch.tensor(0.3), atol=0.05)
+    assert not torch.allclose(unguided[:, :, 84:], torch.tensor(0.3), atol=1e-3)  # the init's noise
 
 
 def test_a_guided_window_shows_the_guide_beyond_its_tile_instead_of_a_mirror(encoder):
@@ -211,7 +214,8 @@ def test_a_tiled_grow_makes_its_guide_first_and_its_tiles_from_it(encoder, monke
     monkeypatch.setattr(Session, "synthesize", spy)
     ex = stripes(64, 64)
     events = []
-    r = Session(ex, GUIDED, encoder=encoder).grow(GrowSpec((128, 128), tile=(64, 64)), callback=events.append)
+    r = Session(ex, GUIDED, encoder=encoder).grow(GrowSpec((128, 128), tile=(64, 64), guide=True),
+                                                  callback=events.append)
     (layout, finest, guided, guide), *tiles = calls
     assert (finest, guided) == (2, None) and layout.size == (128, 128)  # the whole output, as one window
     assert bool(layout.known[:64, :64].all()) and int(layout.known.sum()) == 64 * 64
@@ -230,7 +234,7 @@ def test_a_tiled_grow_makes_its_guide_first_and_its_tiles_from_it(encoder, monke
     assert torch.allclose(second.canvas[:, second.synth], guide[:, second.synth], atol=0.5 / 255 + 1e-6)
     assert np.array_equal(r.pixels[:64, :64], ex)
     calls.clear()
-    Session(ex, GUIDED, encoder=encoder).grow(GrowSpec((128, 128), tile=(64, 64), guide=False))
+    Session(ex, GUIDED, encoder=encoder).grow(GrowSpec((128, 128), tile=(64, 64)))  # off by default
     assert [(f, g) for _, f, g, _ in calls] == [(1, None)] * 3
 
 

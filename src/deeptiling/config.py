@@ -246,9 +246,13 @@ class GrowSpec:
     tile: tuple[int, int] | None = option(None, "tile size, width x height (default: the whole output up to "
                                                 f"{ONE_WINDOW}x{ONE_WINDOW}, else the exemplar's size)",
                                           metavar="WxH")
-    # A tiled grow's coarse stages, where the whole output fits one window at their scale (`Session.grow`).
-    guide: bool = option(True, "make the coarse stages of a tiled grow for the whole output at once, where they "
-                               "fit one window, and the tiles from that guide (off: each tile from its own init)")
+    # A tiled grow's coarsest stage for the whole output in one window, where it fits (`Session.guide_scale`).
+    # Off by default: measured on two textures, it removed embark_2's lattice of one cloud per tile and took
+    # 0.6x the time, but gravel's tile borders scored 1.21 against 0.98 (docs/benchmarks.md, "A guide").
+    guide: bool = option(False, "make a tiled grow's coarsest stage for the whole output at once (up to "
+                                f"{PRESETS['fast'].scales[0] * ONE_WINDOW} px a side with fast) and its tiles "
+                                "from that guide: fewer structures cut at tile borders, in less time (off: each "
+                                "tile from its own init)")
 
     def __post_init__(self):
         object.__setattr__(self, "size", check_pair("size", self.size, "WIDTHxHEIGHT, positive integers"))

@@ -72,14 +72,18 @@ def mirror_source(known: Tensor, wrap: bool = False) -> tuple[Tensor, np.ndarray
     return torch.from_numpy(qy[my, mx] * w + qx[my, mx]), d
 
 
-def seam_init(canvas: Tensor, known: Tensor, alpha: float, generator: torch.Generator, wrap: bool = False) -> Tensor:
+def seam_init(canvas: Tensor, known: Tensor, alpha: float, generator: torch.Generator, wrap: bool = False,
+              far: Tensor | None = None) -> Tensor:
     """Eq. (3): w1 * mirror(original) + w2 * `random_colour` in the unknown pixels; known pixels unchanged.
-    With no known pixel there is nothing to mirror: white noise, the paper's other init."""
+    With no known pixel there is nothing to mirror: white noise, the paper's other init.
+
+    Departure (a grow's guided tiles): with `far` the mirror fades into it (the guide) instead of the noise."""
     if not known.any():
-        return noise_init(canvas, known, generator)
+        return noise_init(canvas, known, generator) if far is None else torch.where(known, canvas, far)
     mirrored, j = mirror_about_known(canvas, known, wrap)
     w1 = seam_weight(j, alpha)
-    return torch.where(known, canvas, w1 * mirrored + (1 - w1) * random_colour(canvas, known, generator))
+    far = random_colour(canvas, known, generator) if far is None else far
+    return torch.where(known, canvas, w1 * mirrored + (1 - w1) * far)
 
 
 def period_source(known: Tensor, basis: np.ndarray, wrap: bool = False) -> Tensor:

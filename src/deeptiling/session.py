@@ -440,19 +440,22 @@ class Session:
                            max_tiles, client, whole=whole, guide=guide)
 
     def guide_scale(self, size: tuple[int, int]) -> int | None:
-        """The scale of a tiled grow's guide: the finest coarse stage at which the whole output of `size` (w, h)
-        fits one window (`ONE_WINDOW`); None if none does."""
-        fits = [s for s in self.schedule.scales if s > 1 and self._usable(s) and max(size) // s <= ONE_WINDOW]
-        return min(fits, default=None)
+        """The scale of a tiled grow's guide: the coarsest stage (below full resolution, with statistics for
+        the exemplar) if the whole output of `size` (w, h) fits one window there (`ONE_WINDOW`); None if not.
+        The coarsest, measured: a guide at scale 2 left the tiles only the full-resolution stage, and gravel's
+        borders scored 1.29 (1.23 from scale 4), embark_2's lbp 4.2x the tiled grow's (1.05x)."""
+        usable = [s for s in self.schedule.scales if s > 1 and self._usable(s)]
+        return usable[0] if usable and max(size) // usable[0] <= ONE_WINDOW else None
 
     def _guide(self, size: tuple[int, int], box: Box, scale: int, callback: Callback) -> tuple[np.ndarray, np.ndarray]:
         """A grow's canvas and known mask, its new pixels the guide: the stages down to `scale` of the whole
         output as one window (as a grow that fits one), upsampled.
 
-        Departure (the paper grows tile by tile): tiles made each from its own init place their structures
-        each on its own, one exemplar's worth per tile, and a cloud that one tile ends is not continued by the
-        next (the grid of the twentieth session's section in docs/benchmarks.md). From a shared guide the tiles
-        only refine structure that is already placed across their borders."""
+        Departure (the paper grows tile by tile; opt-in, `GrowSpec.guide`): tiles made each from its own init
+        place one exemplar's worth of structure each, and embark_2's 128 px crop grown to 512 px was a lattice
+        of one red cloud per tile. From a shared guide the tiles refine structure already placed across their
+        borders: border mean 2.69 -> 1.88, gram 0.30x, swd 0.56x, in 0.59x the time; but gravel's borders
+        0.98 -> 1.23 (docs/benchmarks.md, "A guide for tiled grows")."""
         (width, height), (x, y, w, h) = size, box
         pixels = np.zeros((height, width, self.material.pixels.shape[2]), self.material.pixels.dtype)
         pixels[y: y + h, x: x + w] = self.material.pixels

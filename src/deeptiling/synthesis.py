@@ -429,7 +429,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
     for index, (scale, iterations) in enumerate(stages):
         stage = layout.at_scale(scale)
         if current is None and guided:
-            free = stage.canvas
+            free = seam_init(stage.canvas, stage.known, alpha * scale, generator, layout.wrap, far=stage.canvas)
         elif current is None:
             # Departure: at a coarse stage alpha is per coarse pixel, i.e. the same physical distance.
             free = initial(stage, options.init, alpha * scale, generator,
