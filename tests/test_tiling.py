@@ -26,6 +26,7 @@ from deeptiling.plan import box_distance, fill_order, grid, grow_order, tile_see
 from deeptiling.store import Canvas, Job, differences, open_job, write_output
 from deeptiling.events import StageStarted
 from deeptiling.layouts import extend_layout
+from deeptiling import synthesis
 from deeptiling.synthesis import REGION_FADE, Layout, Objective
 
 
@@ -212,10 +213,13 @@ def test_a_tiled_grow_makes_its_guide_first_and_its_tiles_from_it(encoder, monke
         return rgb
 
     monkeypatch.setattr(Session, "synthesize", spy)
+    mirrors, objective = [], synthesis.Objective
+    monkeypatch.setattr(synthesis, "Objective", lambda *a, **k: mirrors.append(k["mirror"]) or objective(*a, **k))
     ex = stripes(64, 64)
     events = []
     r = Session(ex, GUIDED, encoder=encoder).grow(GrowSpec((128, 128), tile=(64, 64), guide=True),
                                                   callback=events.append)
+    assert mirrors == [True, False, False, False]  # beside tiles still to come, a guided window sees the guide
     (layout, finest, guided, guide), *tiles = calls
     assert (finest, guided) == (2, None) and layout.size == (128, 128)  # the whole output, as one window
     assert bool(layout.known[:64, :64].all()) and int(layout.known.sum()) == 64 * 64
