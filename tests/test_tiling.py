@@ -409,6 +409,19 @@ def test_grow_and_fill_cli(tmp_path, capsys, tiny_weights):
     assert np.array_equal(g[mask == 0], stripes(64, 64)[mask == 0])
 
 
+def test_grow_guide_cli_shows_the_guide_s_stage_before_the_tiles(tmp_path, capsys, tiny_weights):
+    Image.fromarray(stripes(64, 64)).save(tmp_path / "w.png")
+    out = tmp_path / "big.png"
+    assert main(["grow", str(tmp_path / "w.png"), "--size", "128x128", "--tile", "64x64", "--guide", "-o",
+                 str(out), "--weights", tiny_weights, "--scales", "2,1", "--iterations", "2,2", "--device", "cpu",
+                 "--precision", "fp32"]) == 0
+    captured = capsys.readouterr()
+    assert f"wrote {out} (128x128, 3 tiles); " in captured.out
+    guide, tiles = captured.err.index("scale 1/1 (64x64)"), captured.err.index("tiles")
+    assert guide < tiles  # the guide's bar (the whole output at scale 2) comes before the tiles' bar
+    assert np.array_equal(load(out).pixels[:64, :64], stripes(64, 64))
+
+
 def test_fill_cli_errors(tmp_path, capsys, tiny_weights):
     Image.fromarray(stripes(64, 64)).save(tmp_path / "p.png")
     Image.fromarray(np.zeros((10, 10), np.uint8)).save(tmp_path / "m.png")
