@@ -7,8 +7,8 @@
 Grows the centre NxN (default 128) of scikit-image's `gravel` photo (a pebble texture, shipped with
 scikit-image) and of colour textures (--texture, repeatable, default the shared embark_2.jpg, red smoke; --all:
 every shared texture) to KN x KN (K = --grid, default 3), the exemplar at --anchor (default the centre;
-with an even K, top-left keeps it on the N px grid), with each version's default grow and preset; each --variant (e.g. 'r0=--region-weight 0') grows
-with this checkout and those flags too, as new-NAME. Every tile border is scored with this checkout's
+with an even K, top-left keeps it on the N px grid), with each version's default grow and preset; each
+--variant (e.g. 'r0=--region-weight 0') grows with this checkout and those flags too, as new-NAME. Every tile border is scored with this checkout's
 `evaluate --tile NxN` (the band seam score of docs/evaluate.md), and the pixels stuck at the end of the range
 (a channel at 0 or 255: the coloured fringes) are counted near the tile borders and elsewhere. The cost per
 tile is the command's seconds over K^2 - 1 tiles, in units of one reference evaluation (benchmarks/common.py)
@@ -91,8 +91,8 @@ def main() -> None:
             near = np.zeros(grown.shape[:2], bool)
             for line in range(n, k * n, n):  # the tile borders, 4 px either side
                 near[:, line - 4: line + 4] = near[line - 4: line + 4] = True
-            results[name].append({"cost": seconds / tiles / unit, **{k: m[k] for k in ("seam", "seam_worst", "gram",
-                                                                                   "swd", "lbp")}})
+            results[name].append({"cost": seconds / tiles / unit, **{key: m[key] for key in ("seam", "seam_worst",
+                                                                                       "gram", "swd", "lbp")}})
             print(f"| {label} | {name} | {seconds / tiles / unit:.1f} | {m['seam']:.2f} | {m['seam_median']:.2f} | "
                   f"{m['seam_worst']:.2f} | {at:.2f} | {clipped(grown, near):.4f} | {clipped(grown, ~near):.4f} |",
                   flush=True)

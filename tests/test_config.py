@@ -36,6 +36,7 @@ def test_overrides():
     ({"dither_weight": -1.0}, "dither_weight: got -1.0, expected a number >= 0"),
     ({"alpha": 0.0}, "alpha: got 0.0, expected a positive number"),
     ({"seed": 1.5}, "seed: got 1.5, expected a non-negative integer"),
+    ({"seam_correction": "off"}, "seam_correction: got 'off', expected true or false"),
 ])
 def test_bad_options_name_the_parameter(kwargs, message):
     with pytest.raises(InvalidParameter, match=re.escape(message)):

@@ -261,10 +261,16 @@ def test_every_grow_tile_starts_from_its_own_noise(encoder, monkeypatch):
     ({"size": (10, -1)}, "size: got (10, -1)"),
     ({"anchor": "middle"}, "anchor: got 'middle', expected one of top-left"),
     ({"tile": (8, 8)}, "tile: got (8, 8), expected at least 16x16 pixels"),
+    ({"guide": "yes"}, "guide: got 'yes', expected true or false"),
 ])
 def test_bad_grow_specs(kwargs, message):
     with pytest.raises(InvalidParameter, match=re.escape(message)):
         GrowSpec(**kwargs)
+
+
+def test_a_fill_spec_s_invert_mask_is_true_or_false():
+    with pytest.raises(InvalidParameter, match=re.escape("invert_mask: got 1, expected true or false")):
+        FillSpec(invert_mask=1)
 
 
 def test_grow_smaller_than_the_exemplar_is_refused(encoder):

@@ -36,6 +36,11 @@ def _check_non_negative(name: str, value: float) -> None:
         raise invalid(name, value, "a number >= 0")
 
 
+def _check_bool(name: str, value: object) -> None:
+    if not isinstance(value, bool):
+        raise invalid(name, value, "true or false")
+
+
 def option(default, help: str, choices: tuple[str, ...] | None = None, metavar: str | None = None,
            none: str | None = None):
     """A dataclass field whose help text (the field's documentation) and choices the CLI reuses; `none`: the
@@ -163,6 +168,8 @@ class Options:
                 _check_positive(name, getattr(self, name))
         if not isinstance(self.seed, int) or self.seed < 0:
             raise invalid("seed", self.seed, "a non-negative integer")
+        if self.seam_correction is not None:
+            _check_bool("seam_correction", self.seam_correction)
         self.schedule()  # validates the overrides against the preset
 
     def schedule(self) -> Schedule:
@@ -248,7 +255,7 @@ class GrowSpec:
                                           metavar="WxH")
     # A tiled grow's coarsest stage for the whole output in one window, where it fits (`Session.guide_scale`).
     # Off by default: measured on two textures, it removed embark_2's lattice of one cloud per tile and took
-    # 0.6x the time, but gravel's tile borders scored 1.21 against 0.98 (docs/benchmarks.md, "A guide").
+    # 0.6x the time, but gravel's tile borders scored 1.23 against 0.98 (docs/benchmarks.md, "A guide").
     guide: bool = option(False, "make a tiled grow's coarsest stage for the whole output at once (up to "
                                 f"{PRESETS['fast'].scales[0] * ONE_WINDOW} px a side with fast) and its tiles "
                                 "from that guide: fewer structures cut at tile borders, in less time (off: each "
@@ -259,6 +266,7 @@ class GrowSpec:
         _check_choice("anchor", self.anchor, tuple(ANCHORS))
         if self.tile is not None:
             object.__setattr__(self, "tile", _check_tile(self.tile))
+        _check_bool("guide", self.guide)
 
 
 @dataclass(frozen=True)
@@ -272,6 +280,7 @@ class FillSpec:
               f"else {FILL_TILE[0]}x{FILL_TILE[1]})", metavar="WxH")
 
     def __post_init__(self):
+        _check_bool("invert_mask", self.invert_mask)
         if self.tile is not None:
             object.__setattr__(self, "tile", _check_tile(self.tile))
 

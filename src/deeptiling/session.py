@@ -575,13 +575,13 @@ class Windows:
         if self._session is None:
             self._session = Session(self.exemplar, self.options, self.encoder, self.known)
         session = self._session
-        made = torch.from_numpy(synth)
+        made, given = torch.from_numpy(synth), torch.from_numpy(known)
         if self.guide is not None:
             # Departure (guided tiles): the tile and GUIDE_OVERLAP pixels of the guide beyond it are synthesized,
             # the tile alone kept, so that the edge a window leaves beside pixels it does not score (a light
             # line, one or two pixels) falls outside the tile, in pixels the next tile makes again from the guide.
-            made = reached(made, GUIDE_OVERLAP, 1) & ~torch.from_numpy(known)
-        layout = Layout(self.like.rgb_of(pixels), torch.from_numpy(known), made)
+            made = reached(made, GUIDE_OVERLAP, 1) & ~given
+        layout = Layout(self.like.rgb_of(pixels), given, made)
         rgb = session.synthesize(layout, self.extent, callback, seed=seed, closed=self.closed, tiled=True,
                                  whole=self.whole, guided=self.guide)
         self.like.encode_into(pixels, rgb, synth)
