@@ -1,13 +1,14 @@
 """The tile grid of a grow, old code against new, side by side in one run:
 
     .venv/bin/python benchmarks/grow_seams.py [--baseline /path/to/worktree-of-previous-main] [--all] [--size N] \
-        [--grid K] [--anchor top-left] [--no-gravel] \
+        [--grid K] [--anchor top-left] [--no-gravel] [--flags='GROW FLAGS'] \
         [--variant 'NAME=GROW FLAGS' ...]
 
 Grows the centre NxN (default 128) of scikit-image's `gravel` photo (a pebble texture, shipped with
 scikit-image) and of colour textures (--texture, repeatable, default the shared embark_2.jpg, red smoke; --all:
 every shared texture) to KN x KN (K = --grid, default 3), the exemplar at --anchor (default the centre;
-with an even K, top-left keeps it on the N px grid), with each version's default grow and preset; each
+with an even K, top-left keeps it on the N px grid), with each version's default grow and preset, plus
+--flags for every version (e.g. --flags=--guide: old and new guided grows side by side); each
 --variant (e.g. 'r0=--region-weight 0') grows with this checkout and those flags too, as new-NAME. Every tile border is scored with this checkout's
 `evaluate --tile NxN` (the band seam score of docs/evaluate.md), and the pixels stuck at the end of the range
 (a channel at 0 or 255: the coloured fringes) are counted near the tile borders and elsewhere. The cost per
@@ -43,14 +44,16 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=128, help="exemplar and tile side")
     parser.add_argument("--grid", type=int, default=3, help="the output's side in tiles")
     parser.add_argument("--anchor", default="center", help="where the exemplar sits (grow's --anchor)")
+    parser.add_argument("--flags", default="", type=str.split,
+                        help="grow flags for every version, the baseline's too (e.g. --flags=--guide)")
     parser.add_argument("--variant", action="append", default=[], metavar="NAME=FLAGS", type=variant,
                         help="also grow with this checkout and these flags, named new-NAME; repeatable")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "grow_seams")
     args = parser.parse_args()
     # name -> (src folder, extra grow flags)
-    versions = {"old": (args.baseline / "src", [])} if args.baseline else {}
-    versions["new"] = (REPO / "src", [])
-    versions.update({f"new-{name}": (REPO / "src", flags) for name, flags in args.variant})
+    versions = {"old": (args.baseline / "src", args.flags)} if args.baseline else {}
+    versions["new"] = (REPO / "src", args.flags)
+    versions.update({f"new-{name}": (REPO / "src", args.flags + flags) for name, flags in args.variant})
     import numpy as np
     import skimage.data
 
