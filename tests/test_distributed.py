@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import TINY, stripes
+from conftest import GUIDED, TINY, stripes
 from deeptiling import Cancelled, GrowSpec, Session, TileFinished
 from deeptiling.plan import dependencies, grid, grow_order
 from deeptiling.runner import TileJob, run_tiles
@@ -57,6 +57,16 @@ def test_in_process_one_worker_and_two_workers_give_the_same_image(encoder, clie
         assert np.array_equal(grown(encoder, tmp_path, "one", client=one), alone)
     assert np.array_equal(grown(encoder, tmp_path, "two", client=client), alone)
     assert not np.array_equal(alone[:, :32], alone[:, 288:320])  # tiles differ: each from its own noise
+
+
+def test_a_guided_grow_gives_the_same_image_on_two_workers(encoder, client, tmp_path, one_thread):
+    # The guide is made in the client, into the store, before any tile; the workers' tiles refine it.
+    spec = GrowSpec((640, 64), anchor="center", tile=(64, 64), guide=True)
+    session = Session(stripes(64, 64), GUIDED, encoder=encoder)
+    alone = np.asarray(session.grow(spec, tmp_path / "alone").pixels)
+    assert np.array_equal(np.asarray(session.grow(spec, tmp_path / "two", client=client).pixels), alone)
+    unguided = session.grow(dataclasses.replace(spec, guide=False), tmp_path / "unguided")
+    assert not np.array_equal(np.asarray(unguided.pixels), alone)
 
 
 class Constant:

@@ -12,7 +12,7 @@ import pytest
 import torch
 from PIL import Image
 
-from conftest import TINY, record_schedules, stripes
+from conftest import GUIDED, TINY, record_schedules, stripes
 from deeptiling import DeeptilingError, ExtendSpec, Session, from_array, load
 from deeptiling.cli import main
 from deeptiling.config import ANCHORS, FillSpec, GrowSpec, WangSpec
@@ -137,9 +137,6 @@ def test_a_grow_made_as_one_window_weighs_its_histogram_more_unless_the_weight_i
     Session(image, TINY, encoder=encoder).fill(from_array(image), missing)  # a fill in one window is not a grow
     Session(image, dataclasses.replace(TINY, histogram_weight=2.0), encoder=encoder).grow(GrowSpec((64, 64)))
     assert seen == [(1.0, 1.0)] * 4 + [(2.0, 2.0)]
-
-
-GUIDED = dataclasses.replace(TINY, scales=(2, 1), iterations=(2, 2))
 
 
 def test_a_tiled_grow_s_guide_is_its_finest_coarse_stage_that_fits_one_window(encoder):
