@@ -11,7 +11,10 @@ with an even K, top-left keeps it on the N px grid), with each version's default
 --flags for every version (e.g. --flags=--guide: old and new guided grows side by side); each
 --variant (e.g. 'r0=--region-weight 0') grows with this checkout and those flags too, as new-NAME. Every tile border is scored with this checkout's
 `evaluate --tile NxN` (the band seam score of docs/evaluate.md), and the pixels stuck at the end of the range
-(a channel at 0 or 255: the coloured fringes) are counted near the tile borders and elsewhere. The cost per
+(a channel at 0 or 255: the coloured fringes) are counted near the tile borders and elsewhere. A last table
+gives each grow's step profile across the borders: the mean difference of neighbouring columns (rows) at each
+offset from every inner border, over the grow's median step, from 4 px before it to 8 px after it, wider than
+the band `evaluate` scores (3 either side), so that a cut moved a few pixels into a tile shows. The cost per
 tile is the command's seconds over K^2 - 1 tiles, in units of one reference evaluation (benchmarks/common.py)
 measured in the same run. Ends with each code's medians over the textures and its worst border.
 """
@@ -26,6 +29,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 from common import reference_seconds, textures, variant
 
@@ -54,7 +59,6 @@ def main() -> None:
     versions = {"old": (args.baseline / "src", args.flags)} if args.baseline else {}
     versions["new"] = (REPO / "src", args.flags)
     versions.update({f"new-{name}": (REPO / "src", args.flags + flags) for name, flags in args.variant})
-    import numpy as np
     import skimage.data
 
     import deeptiling
@@ -69,6 +73,7 @@ def main() -> None:
     tiles = k * k - 1
     paths = textures(args.textures) if args.all else args.texture or [args.textures / "embark_2.jpg"]
     results: dict[str, list[dict]] = {name: [] for name in versions}
+    profiles: list[str] = []
     gravel = [] if args.no_gravel else [("gravel", skimage.data.gravel())]
     for label, image in gravel + [(p.stem, deeptiling.load(p).pixels) for p in paths]:
         if min(image.shape[:2]) < n:
@@ -99,6 +104,7 @@ def main() -> None:
             print(f"| {label} | {name} | {seconds / tiles / unit:.1f} | {m['seam']:.2f} | {m['seam_median']:.2f} | "
                   f"{m['seam_worst']:.2f} | {at:.2f} | {clipped(grown, near):.4f} | {clipped(grown, ~near):.4f} |",
                   flush=True)
+            profiles.append(f"| {label} | {name} | " + " | ".join(f"{v:.2f}" for v in profile(grown, n)) + " |")
         pixels = deeptiling.load(exemplar).pixels
         print(f"| {label} | exemplar | | | | | | | {clipped(pixels, np.ones(pixels.shape[:2], bool)):.4f} |")
     print("\n| code | textures | cost per tile | seam (mean), median | seam worst, median | worst border | gram | swd "
@@ -107,6 +113,24 @@ def main() -> None:
         med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
         print(f"| {name} | {len(rows)} | {med['cost']:.1f} | {med['seam']:.2f} | {med['seam_worst']:.2f} | "
               f"{max(r['seam_worst'] for r in rows):.2f} | {med['gram']:.2e} | {med['swd']:.2e} | {med['lbp']:.4f} |")
+    offsets = range(-PROFILE_BEFORE, PROFILE_AFTER + 1)
+    print("\nStep profile across the inner borders (offset 0: the pair at the border; over the median step)\n")
+    print("| texture | code | " + " | ".join(f"{d:+d}" for d in offsets) + " |\n|---|---|" + "---|" * len(offsets))
+    print("\n".join(profiles))
+
+
+PROFILE_BEFORE, PROFILE_AFTER = 4, 8
+
+
+def profile(pixels, n: int) -> np.ndarray:
+    """The mean absolute difference of neighbouring columns (and rows) at offsets -4..+8 from every inner
+    border of the `n` px grid (offset d: the pair line - 1 + d, line + d), over the median of all such steps."""
+    a = pixels.astype(np.float64).reshape(*pixels.shape[:2], -1)
+    steps = [np.abs(np.diff(a, axis=1)).mean(axis=(0, 2)), np.abs(np.diff(a, axis=0)).mean(axis=(1, 2))]
+    offsets = np.arange(-PROFILE_BEFORE, PROFILE_AFTER + 1)
+    rows = [step[line - 1 + offsets] / np.median(step) for step in steps
+            for line in range(n, len(step) + 1 - PROFILE_AFTER, n)]
+    return np.mean(rows, axis=0)
 
 
 def clipped(pixels, where) -> float:
