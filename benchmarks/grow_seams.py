@@ -124,7 +124,7 @@ PROFILE_BEFORE, PROFILE_AFTER = 4, 8
 
 def profile(pixels, n: int) -> np.ndarray:
     """The mean absolute difference of neighbouring columns (and rows) at offsets -4..+8 from every inner
-    border of the `n` px grid (offset d: the pair line - 1 + d, line + d), over the median of all such steps."""
+    border of the `n` px grid (offset d: the pair line - 1 + d, line + d), each over its direction's median step."""
     a = pixels.astype(np.float64).reshape(*pixels.shape[:2], -1)
     steps = [np.abs(np.diff(a, axis=1)).mean(axis=(0, 2)), np.abs(np.diff(a, axis=0)).mean(axis=(1, 2))]
     offsets = np.arange(-PROFILE_BEFORE, PROFILE_AFTER + 1)
