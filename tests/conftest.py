@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import subprocess
 
@@ -15,7 +16,7 @@ from deeptiling.encoder import Encoder, random_weights
 # Small, fast and deterministic: full resolution only, fp32, few iterations.
 TINY = Options(scales=(1,), iterations=(5,), device="cpu", precision="fp32")
 # The same with a coarse stage, which a grow's guide needs (`GrowSpec.guide`).
-GUIDED = Options(scales=(2, 1), iterations=(2, 2), device="cpu", precision="fp32")
+GUIDED = dataclasses.replace(TINY, scales=(2, 1), iterations=(2, 2))
 
 
 @pytest.fixture
