@@ -27,7 +27,7 @@ from deeptiling.store import Canvas, Job, differences, open_job, write_output
 from deeptiling.events import StageStarted
 from deeptiling.layouts import extend_layout
 from deeptiling import synthesis
-from deeptiling.synthesis import REGION_FADE, Layout, Objective
+from deeptiling.synthesis import GUIDE_BAND, REGION_FADE, Layout, Objective
 
 
 def test_grid_covers_the_canvas_aligned_to_the_origin():
@@ -167,23 +167,58 @@ def test_a_guide_stops_at_its_scale_and_comes_back_at_full_resolution(encoder):
     assert rgb[:, layout.synth].std() > 0.01  # synthesized, not left at the canvas's zeros
 
 
-def test_a_guided_window_starts_from_the_seam_init_fading_into_its_guide_and_runs_only_the_finer_stages(encoder):
+def _guided_layout(session: Session):
+    """An extend to the right whose new half holds a flat guide of 0.3."""
+    layout = extend_layout(session.exemplar, ExtendSpec("right")).layout
+    return dataclasses.replace(layout, canvas=torch.where(layout.synth, torch.full_like(layout.canvas, 0.3),
+                                                          layout.canvas))
+
+
+def test_a_guided_window_starts_from_the_seam_init_fading_into_its_guide_and_runs_the_guides_stage_on(encoder):
     # No time to optimize: what comes back is the start, eq. (3)'s mirror fading into the canvas's own pixels
     # with a guide, into noise without.
     options = dataclasses.replace(GUIDED, time_limit=1e-9, seam_correction=False)
     session = Session(stripes(64, 64), options, encoder=encoder)
-    layout = extend_layout(session.exemplar, ExtendSpec("right")).layout
-    canvas = torch.where(layout.synth, torch.full_like(layout.canvas, 0.3), layout.canvas)
-    layout = dataclasses.replace(layout, canvas=canvas)
+    layout = _guided_layout(session)
     events = []
     guided = session.synthesize(layout, 64, events.append, guided=2)
-    assert _stages(events) == [1]
-    assert torch.equal(guided[:, :, 64], layout.canvas[:, :, 63])  # the mirror, next to the seam
+    assert _stages(events) == [2, 1]
+    # The mirror next to the seam, made at the guide's scale and upsampled: the first new column follows the
+    # last known one.
+    assert torch.corrcoef(torch.stack([guided[:, :, 64].flatten(), layout.canvas[:, :, 63].flatten()]))[0, 1] > 0.9
     assert torch.allclose(guided[:, :, 84:], torch.tensor(0.3), atol=1e-3)  # the guide, 20 px on
     events.clear()
     unguided = session.synthesize(layout, 64, events.append)
     assert _stages(events) == [2, 1]
     assert not torch.allclose(unguided[:, :, 84:], torch.tensor(0.3), atol=1e-3)  # the init's noise
+
+
+def test_a_guided_window_reruns_the_guides_stage_only_beside_its_known_pixels(encoder):
+    session = Session(stripes(64, 64), dataclasses.replace(GUIDED, seam_correction=False), encoder=encoder)
+    layout = _guided_layout(session)
+    events = []
+    coarse = session.synthesize(layout, 64, events.append, finest=2, guided=2)  # the guide's stage alone
+    assert _stages(events) == [2]
+    band = 64 + 2 * GUIDE_BAND  # GUIDE_BAND coarse pixels from the seam; two more for the upsampling's reach
+    assert torch.equal(coarse[:, :, band + 4:], torch.full_like(coarse[:, :, band + 4:], 0.3))  # held
+    assert (coarse[:, :, 64: band - 4] - 0.3).abs().amax() > 0.05  # optimized
+    alone = Layout(torch.full_like(layout.canvas, 0.3), torch.zeros_like(layout.known), layout.valid)
+    held = session.synthesize(alone, 64, finest=2, guided=2)  # no known pixels: the guide stands
+    assert torch.equal(held, torch.full_like(held, 0.3))
+
+
+def test_near_known_synthesizes_the_new_pixels_within_reach_of_known_ones_and_holds_the_rest():
+    known = torch.zeros(6, 8, dtype=torch.bool)
+    known[2, 0] = True
+    synth = ~known
+    synth[:, 7] = False  # outside the layout
+    near = Layout(torch.rand(3, 6, 8), known, synth).near_known(2)
+    expected = torch.zeros(6, 8, dtype=torch.bool)
+    expected[0:5, 0:3] = True  # the 5 x 5 square around (2, 0), cut at the edge
+    expected[2, 0] = False
+    assert torch.equal(near.synth, expected)
+    assert torch.equal(near.known, (known | synth) & ~expected)
+    assert torch.equal(near.valid, known | synth)
 
 
 def test_a_guided_window_shows_the_guide_beyond_its_tile_instead_of_a_mirror(encoder):
@@ -216,12 +251,12 @@ def test_a_tiled_grow_makes_its_guide_first_and_its_tiles_from_it(encoder, monke
     events = []
     r = Session(ex, GUIDED, encoder=encoder).grow(GrowSpec((128, 128), tile=(64, 64), guide=True),
                                                   callback=events.append)
-    assert mirrors == [True, False, False, False]  # beside tiles still to come, a guided window sees the guide
+    assert mirrors == [True] + [False] * 6  # beside tiles still to come, a guided window sees the guide
     (layout, finest, guided, guide), *tiles = calls
     assert (finest, guided) == (2, None) and layout.size == (128, 128)  # the whole output, as one window
     assert bool(layout.known[:64, :64].all()) and int(layout.known.sum()) == 64 * 64
     assert len(tiles) == 3 and all((f, g) == (1, 2) for _, f, g, _ in tiles)
-    assert _stages(events) == [2, 1, 1, 1]
+    assert _stages(events) == [2, 2, 1, 2, 1, 2, 1]  # the guide; each tile, its band at the guide's scale, then on
     first, second = (tiles[i][0] for i in (0, 1))  # whole canvases: the margin reaches every edge
     assert first.size == (128, 128)
     # Each starts from the guide (in the canvas's 8 bits) and synthesizes GUIDE_OVERLAP pixels beyond its tile.

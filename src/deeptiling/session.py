@@ -175,7 +175,8 @@ class Session:
         term's target is the window's (`statistics.window_target`). `whole`: the window is a whole grow
         (`grow_tile`), whose histogram weight is WHOLE_HISTOGRAM times the preset's unless --histogram-weight
         sets it. `finest` > 1: a grow's guide, the stages down to that scale alone, upsampled; `guided`: the
-        canvas holds a guide made down to that scale, and only the finer stages run, from it (`grow`).
+        canvas holds a guide made down to that scale, and the stages from it on run, starting from it, the
+        guide's own near the known pixels alone (`synthesis.GUIDE_BAND`; `grow`).
 
         Departure, measured: in such layouts the region term makes the new pixels beside the known ones an
         outlier line (a Wang interior of embark_1: neighbouring-column steps of 11.2 two pixels inside the
@@ -190,7 +191,7 @@ class Session:
         (docs/benchmarks.md, "One window for a grow")."""
         alpha = self.options.alpha if self.options.alpha is not None else paper_alpha(extent)
         stages = [(s, n) for s, n in zip(self.schedule.scales, self.schedule.iterations)
-                  if self._usable(s) and (guided is None or s < guided)]
+                  if self._usable(s) and (guided is None or s <= guided)]
         schedule = dataclasses.replace(self.schedule, scales=tuple(s for s, _ in stages),
                                        iterations=tuple(n for _, n in stages))
         if closed:

@@ -41,6 +41,8 @@ RANGE_PENALTY = 1.0
 # 1.81) and gram 0.99x, 1.08x, 1.9x the hard edge's: 4 keeps the statistics. In extend (8 px) it did not lower the
 # seams and raised the median gram 1.7x, so extend keeps the hard edge.
 REGION_FADE = 4.0
+# Coarse pixels beside a guided tile's known neighbours where the guide's own stage runs again (`synthesize`).
+GUIDE_BAND = 8
 # The shifted Gram term for regular textures (`ShiftTerm`): its layers and its shifts in each layer's cells (at
 # pool1 4 to 16 pixels, at pool4 32 to 128); its weight for a regular exemplar is `Schedule.shift_weight`. It
 # runs at the coarsest stage only, where the rows and lines are laid out; the finer stages keep them. Measured
@@ -78,6 +80,12 @@ class Layout:
         known = covered(self.known, size)
         valid = covered(self.valid, size)
         return Layout(downsample(self.canvas, size), known, valid & ~known, self.wrap)
+
+    def near_known(self, reach: int) -> "Layout":
+        """This layout with only its new pixels within `reach` pixels (a square) of known ones synthesized;
+        the other new pixels are held as known."""
+        band = reached(self.known, reach, 1) & self.synth
+        return Layout(self.canvas, self.known | (self.synth & ~band), band, self.wrap)
 
 
 @dataclass(frozen=True)
@@ -417,8 +425,8 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
 
     A grow's guide (`Session.grow`): with `finest` > 1 the stages finer than it are left out and the last
     stage's result comes back upsampled to full resolution, uncorrected; with `guided` the layout's canvas
-    already holds such a guide in its synthesized pixels, and the first stage starts from it instead of the
-    init.
+    already holds such a guide in its synthesized pixels, made down to the first stage's scale; that stage
+    starts from it instead of the init and synthesizes only the pixels within GUIDE_BAND of the known ones.
     """
     generator = torch.Generator().manual_seed(seed)
     start = time.perf_counter()
@@ -440,15 +448,21 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         # from the init (or the coarser stage's result), never black, and the objective mirrors the valid
         # pixels into them at every evaluation.
         stage = Layout(torch.where(stage.valid, stage.canvas, free.cpu()), stage.known, stage.synth, layout.wrap)
+        # Departure (guided tiles, measured): the guide's own stage runs again, but only within GUIDE_BAND coarse
+        # pixels of the known neighbours, the rest of the guide held. From the finer stages alone the guide's
+        # stones did not move far enough to meet the neighbours' as their finer stages had left them: a cut 4-6
+        # px inside every tile (gravel: 1.39 / 1.52 times the median step). Rerun over the whole tile, the cut
+        # went, but the tile placed its own structure again (embark_2's clouds cut straight at the tile grid).
+        optimized = stage.near_known(GUIDE_BAND) if guided and index == 0 else stage
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
-        objective = Objective(stage, targets_at(scale), encoder, compute, schedule.region_weight,
+        objective = Objective(optimized, targets_at(scale), encoder, compute, schedule.region_weight,
                               None if spectrum_at is None else spectrum_at(stage, scale), schedule.region_fade,
                               None if shift_at is None or index or guided else shift_at(scale),  # see SHIFT_LAYERS
                               None if histogram_at is None else histogram_at(scale), schedule.window_target,
                               None if dither_at is None else dither_at(scale), schedule.merged_histogram,
                               mirror=not guided)
         values = objective.values(free.to(compute.device))
-        if deadline is None or time.perf_counter() < deadline:
+        if (deadline is None or time.perf_counter() < deadline) and optimized.synth.any():  # none: no known nearby
             values = _optimize(objective, values, schedule, iterations,
                                lambda it, loss: callback(Step(index, len(stages), it, iterations, loss,
                                                               time.perf_counter() - start)),
