@@ -255,7 +255,8 @@ class GrowSpec:
                                           metavar="WxH")
     # A tiled grow's coarsest stage for the whole output in one window, where it fits (`Session.guide_scale`).
     # Off by default: measured on two textures, it removed embark_2's lattice of one cloud per tile and took
-    # 0.6x the time, but gravel's tile borders scored 1.23 against 0.98 (docs/benchmarks.md, "A guide").
+    # 0.6x the time, but gravel's tile borders scored 1.23 against 0.98 (1.17 since the tiles rerun the
+    # guide's stage beside their neighbours; docs/benchmarks.md, "A guide", "A guided tile reruns").
     guide: bool = option(False, "make a tiled grow's coarsest stage for the whole output at once (up to "
                                 f"{PRESETS['fast'].scales[0] * ONE_WINDOW} px a side with fast) and its tiles "
                                 "from that guide: fewer structures cut at tile borders, in less time (off: each "
