@@ -42,6 +42,9 @@ RANGE_PENALTY = 1.0
 # seams and raised the median gram 1.7x, so extend keeps the hard edge.
 REGION_FADE = 4.0
 # Coarse pixels beside a guided tile's known neighbours where the guide's own stage runs again (`synthesize`).
+# Measured (docs/benchmarks.md, "A guided tile reruns", "The guide's cut"): 4 left gravel's cut 5 px inside
+# the tile (1.54 times the median step, a 512 x 128 grow), 16 placed embark_2's clouds per tile again (a 4 x 4
+# grow's worst border 4.72 against 2.91).
 GUIDE_BAND = 8
 # The shifted Gram term for regular textures (`ShiftTerm`): its layers and its shifts in each layer's cells (at
 # pool1 4 to 16 pixels, at pool4 32 to 128); its weight for a regular exemplar is `Schedule.shift_weight`. It
