@@ -455,7 +455,8 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         # pixels of the known neighbours, the rest of the guide held. From the finer stages alone the guide's
         # stones did not move far enough to meet the neighbours' as their finer stages had left them: a cut 4-6
         # px inside every tile (gravel: 1.39 / 1.52 times the median step). Rerun over the whole tile, the cut
-        # went, but the tile placed its own structure again (embark_2's clouds cut straight at the tile grid).
+        # went, but the tile placed its own structure again (embark_2's clouds cut straight at the tile grid;
+        # docs/benchmarks.md, "A guided tile reruns").
         optimized = stage.near_known(GUIDE_BAND) if guided and index == 0 else stage
         callback(StageStarted(index, len(stages), scale, stage.size, iterations))
         objective = Objective(optimized, targets_at(scale), encoder, compute, schedule.region_weight,
@@ -465,7 +466,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
                               None if dither_at is None else dither_at(scale), schedule.merged_histogram,
                               mirror=not guided)
         values = objective.values(free.to(compute.device))
-        if (deadline is None or time.perf_counter() < deadline) and optimized.synth.any():  # none: no known nearby
+        if (deadline is None or time.perf_counter() < deadline) and optimized.synth.any():  # none: a guided tile far from known pixels
             values = _optimize(objective, values, schedule, iterations,
                                lambda it, loss: callback(Step(index, len(stages), it, iterations, loss,
                                                               time.perf_counter() - start)),
