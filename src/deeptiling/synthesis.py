@@ -466,7 +466,8 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
                               None if dither_at is None else dither_at(scale), schedule.merged_histogram,
                               mirror=not guided)
         values = objective.values(free.to(compute.device))
-        if (deadline is None or time.perf_counter() < deadline) and optimized.synth.any():  # none: a guided tile far from known pixels
+        # (no new pixels to optimize: a guided tile far from known ones keeps its guide at the guide's scale)
+        if (deadline is None or time.perf_counter() < deadline) and optimized.synth.any():
             values = _optimize(objective, values, schedule, iterations,
                                lambda it, loss: callback(Step(index, len(stages), it, iterations, loss,
                                                               time.perf_counter() - start)),
