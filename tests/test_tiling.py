@@ -199,7 +199,7 @@ def test_a_guided_window_reruns_the_guides_stage_only_beside_its_known_pixels(en
     events = []
     coarse = session.synthesize(layout, 64, events.append, finest=2, guided=2)  # the guide's stage alone
     assert _stages(events) == [2]
-    band = 64 + 2 * GUIDE_BAND  # GUIDE_BAND coarse pixels from the seam; two more for the upsampling's reach
+    band = 64 + 2 * GUIDE_BAND  # GUIDE_BAND coarse pixels from the seam; 4 px either side: the upsampling's reach
     assert torch.equal(coarse[:, :, band + 4:], torch.full_like(coarse[:, :, band + 4:], 0.3))  # held
     assert (coarse[:, :, 64: band - 4] - 0.3).abs().amax() > 0.05  # optimized
     alone = Layout(torch.full_like(layout.canvas, 0.3), torch.zeros_like(layout.known), layout.valid)

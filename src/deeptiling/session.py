@@ -175,8 +175,8 @@ class Session:
         term's target is the window's (`statistics.window_target`). `whole`: the window is a whole grow
         (`grow_tile`), whose histogram weight is WHOLE_HISTOGRAM times the preset's unless --histogram-weight
         sets it. `finest` > 1: a grow's guide, the stages down to that scale alone, upsampled; `guided`: the
-        canvas holds a guide made down to that scale, and the stages from it on run, starting from it, the
-        guide's own near the known pixels alone (`synthesis.GUIDE_BAND`; `grow`).
+        canvas holds a guide made down to that scale, and the stages from that scale on start from it; the
+        first synthesizes only the new pixels near the known ones (`synthesis.GUIDE_BAND`; `grow`).
 
         Departure, measured: in such layouts the region term makes the new pixels beside the known ones an
         outlier line (a Wang interior of embark_1: neighbouring-column steps of 11.2 two pixels inside the

@@ -86,7 +86,8 @@ class Layout:
 
     def near_known(self, reach: int) -> "Layout":
         """This layout with only its new pixels within `reach` pixels (a square) of known ones synthesized;
-        the other new pixels are held as known."""
+        the other new pixels are held as known. The reach does not cross a torus's edges (guided windows,
+        its one use, never wrap)."""
         band = reached(self.known, reach, 1) & self.synth
         return Layout(self.canvas, self.known | (self.synth & ~band), band, self.wrap)
 
