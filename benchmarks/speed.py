@@ -94,9 +94,9 @@ def score(session, crop_pixels, out: Path) -> dict:
     made[:, :w] = crop_pixels  # the peer may touch the kept half; the seam is scored against the original
     synthesized = np.zeros(made.shape[:2], bool)
     synthesized[:, w:] = True
-    e = evaluate(session, deeptiling.from_array(made), (0, 0, w, h), synthesized=synthesized)
-    profile = tile_profile(deeptiling.from_array(made).rgb(), e.seams[0], "right",
-                           deeptiling.from_array(crop_pixels).rgb())
+    texture = deeptiling.from_array(made)
+    e = evaluate(session, texture, (0, 0, w, h), synthesized=synthesized)
+    profile = tile_profile(texture.rgb(), e.seams[0], "right", deeptiling.from_array(crop_pixels).rgb())
     return {"gram": e.gram, "swd": e.swd, "lbp": e.lbp, "seam": e.seam_mean, "at_seam": e.seams[0].at_seam,
             "bridge": statistics.mean(profile[k] for k in BRIDGE_PAIRS)}
 
