@@ -113,7 +113,7 @@ class Encoder(nn.Module):
         for name in self._upto(layers):
             if name.startswith("conv"):
                 # two steps, so that without autograd the unpadded input is gone before the output is made
-                x = F.pad(x, (1, 1, 1, 1), mode="circular" if wrap else self.pad_mode)
+                x = pad(x, (1, 1, 1, 1), "circular" if wrap else self.pad_mode)
             x = self.layer(name, x)
             if name in layers:
                 yield name, _joined(x, n)
@@ -133,10 +133,15 @@ class Encoder(nn.Module):
         return self.input(image.reshape(n * channels // 3, 3, height, width).to(self.input.weight.dtype))
 
     def layer(self, name: str, x: Tensor) -> Tensor:
-        """One layer on its input `x`: a convolution's already padded by one pixel on each side."""
+        """One layer on its input `x`: a convolution's already padded by one pixel on each side. Where autograd
+        records it, its backward keeps only what the input's gradient needs (`_Conv`, `_ReLU`, `_AvgPool`)."""
+        tracked = torch.is_grad_enabled() and x.requires_grad
         if name.startswith("conv"):
-            return self.convs[name](x)
-        return F.relu(x) if name.startswith("relu") else F.avg_pool2d(x, 2)
+            conv = self.convs[name]
+            return _Conv.apply(x, conv.weight, conv.bias) if tracked else conv(x)
+        if name.startswith("relu"):
+            return _ReLU.apply(x) if tracked else F.relu(x)
+        return _AvgPool.apply(x) if tracked else F.avg_pool2d(x, 2)
 
     def around(self, image: Tensor, box: Box, layers: tuple[str, ...]) -> tuple[Partial, dict[str, Tensor]]:
         """One forward of `image` (N, 3K, H, W), without autograd: its features at `layers`, and a `Partial`
@@ -151,11 +156,91 @@ class Encoder(nn.Module):
                 if not name.startswith("relu"):
                     borders[name] = _border(name, x, boxes[name], inner)
                 if name.startswith("conv"):
-                    x = F.pad(x, (1, 1, 1, 1), mode=self.pad_mode)
+                    x = pad(x, (1, 1, 1, 1), self.pad_mode)
                 x, inner = self.layer(name, x), boxes[name]
                 if name in layers:
                     features[name] = _joined(x, n)
         return Partial(self, names, layers, boxes, borders), features
+
+
+def pad(x: Tensor, padding: tuple[int, int, int, int], mode: str) -> Tensor:
+    """F.pad of `x` by `padding` (left, right, top, bottom) in `mode`; where autograd records a reflect pad, its
+    backward keeps only the input's shape (`_ReflectPad`)."""
+    if mode == "reflect" and torch.is_grad_enabled() and x.requires_grad:
+        return _ReflectPad.apply(x, padding)
+    return F.pad(x, padding, mode=mode)
+
+
+# The layers' backwards, written out so that each keeps only what the gradient of its input needs. Autograd's
+# own keep every convolution's padded input (for the weight's gradient, which the encoder never takes), every
+# pad's input and every ReLU's output: three copies of each layer's features through every evaluation, 226 MB
+# of an fp32 extend's full-resolution stage (docs/benchmarks.md, "What an evaluation keeps"). These give the
+# same gradients, bit for bit, from the weights and one byte per ReLU output.
+
+
+class _Conv(torch.autograd.Function):
+    """A convolution of an already padded input (stride 1, no padding of its own), whose backward keeps the
+    weight alone: the encoder's weights are frozen (`Encoder.__init__`), so only the input's gradient is
+    taken, and it needs only the input's shape."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
+        ctx.save_for_backward(weight)
+        ctx.shape = x.shape
+        return F.conv2d(x, weight, bias)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        (weight,) = ctx.saved_tensors
+        like = grad.new_empty(1).expand(ctx.shape)  # its shape alone is read, as in torch.nn.grad.conv2d_input
+        dx = torch.ops.aten.convolution_backward(grad, like, weight, None, (1, 1), (0, 0), (1, 1), False, (0, 0),
+                                                 1, (True, False, False))[0]
+        return dx, None, None
+
+
+class _ReLU(torch.autograd.Function):
+    """ReLU whose backward keeps which outputs are positive, a byte each, not the outputs."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor) -> Tensor:
+        out = F.relu(x)
+        ctx.save_for_backward(out > 0)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        (positive,) = ctx.saved_tensors
+        return torch.where(positive, grad, 0)
+
+
+class _AvgPool(torch.autograd.Function):
+    """2x2 average pooling whose backward keeps its input's shape alone: each pixel of a cell gets a quarter of
+    the cell's gradient, a row or column past the last whole cell none."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor) -> Tensor:
+        ctx.shape = x.shape
+        return F.avg_pool2d(x, 2)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        height, width = ctx.shape[2:]
+        dx = F.interpolate(grad / 4, scale_factor=2, mode="nearest")
+        return F.pad(dx, (0, width - dx.shape[3], 0, height - dx.shape[2])) if dx.shape[2:] != ctx.shape[2:] else dx
+
+
+class _ReflectPad(torch.autograd.Function):
+    """F.pad in reflect mode whose backward keeps its input's shape and layout alone."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, padding: tuple[int, int, int, int]) -> Tensor:
+        ctx.padding, ctx.like = padding, (x.shape, x.stride())
+        return F.pad(x, padding, mode="reflect")
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        like = torch.empty_strided(*ctx.like, dtype=grad.dtype, device=grad.device)  # read for shape and layout
+        return torch.ops.aten.reflection_pad2d_backward(grad, like, ctx.padding), None
 
 
 # (y0, y1, x0, x1): rows y0 to y1 and columns x0 to x1 (ends excluded) of a layer's grid.
@@ -248,7 +333,7 @@ class Partial:
             if name in self.borders:
                 x = _surround(x, self.borders[name])
             if name.startswith("conv"):
-                x = F.pad(x, self.borders[name].pad, mode=encoder.pad_mode)
+                x = pad(x, self.borders[name].pad, encoder.pad_mode)
             x = encoder.layer(name, x)
             if name in self.layers:
                 features[name] = _joined(x, n)
