@@ -152,6 +152,26 @@ def test_a_tiled_grow_s_guide_is_its_finest_coarse_stage_that_fits_one_window(en
     assert small.guide_scale((2 * ONE_WINDOW, 200)) == 2 and small.guide_scale((2 * ONE_WINDOW + 2, 200)) is None
 
 
+def test_a_guide_that_cannot_be_made_is_refused_before_any_work_naming_what_it_can_guide(encoder, monkeypatch):
+    monkeypatch.setattr(Session, "synthesize", lambda *a, **k: pytest.fail("no work before the refusal"))
+    coarse = Session(stripes(128, 128), dataclasses.replace(TINY, scales=(4, 2, 1), iterations=(1, 1, 1)),
+                     encoder=encoder)
+    too_large = 4 * ONE_WINDOW + 4
+    with pytest.raises(DeeptilingError, match=rf"^guide: got 'on for {too_large}x200', expected an output of at "
+                                              rf"most {4 * ONE_WINDOW} px a side, whose coarsest stage \(scale 4\)"):
+        coarse.grow(GrowSpec((too_large, 200), guide=True))
+    with pytest.raises(DeeptilingError, match=r"^guide: got 'on for 512x512', expected a schedule with a coarse "
+                                              r"stage that the exemplar is large enough for"):
+        Session(stripes(128, 128), TINY, encoder=encoder).grow(GrowSpec((512, 512), guide=True))
+
+
+def test_a_guide_changes_nothing_where_the_output_is_one_window(encoder):
+    session = Session(stripes(32, 32), TINY, encoder=encoder)  # no coarse stage: no guide could be made
+    spec = GrowSpec((64, 64), anchor="center")
+    assert np.array_equal(np.asarray(session.grow(dataclasses.replace(spec, guide=True)).pixels),
+                          np.asarray(session.grow(spec).pixels))
+
+
 def _stages(events) -> list[int]:
     return [e.scale for e in events if isinstance(e, StageStarted)]
 

@@ -260,7 +260,8 @@ class GrowSpec:
     guide: bool = option(False, "make a tiled grow's coarsest stage for the whole output at once (up to "
                                 f"{PRESETS['fast'].scales[0] * ONE_WINDOW} px a side with fast) and its tiles "
                                 "from that guide: fewer structures cut at tile borders, in less time (off: each "
-                                "tile from its own init)")
+                                "tile from its own init; an error where no guide fits, and nothing to do for an "
+                                "output that fits one window)")
 
     def __post_init__(self):
         object.__setattr__(self, "size", check_pair("size", self.size, "WIDTHxHEIGHT, positive integers"))

@@ -421,6 +421,12 @@ class Session:
         # The grid is aligned with the exemplar's corner, unless one tile covers the whole output.
         whole = tile == (width, height)
         guide = self.guide_scale((width, height)) if spec.guide and not whole else None
+        if spec.guide and not whole and guide is None:  # one window needs no guide; a tiled grow gets what it asked
+            coarsest = self._coarsest()
+            allowed = (f"an output of at most {coarsest * ONE_WINDOW} px a side, whose coarsest stage (scale "
+                       f"{coarsest}) fits one window" if coarsest else "a schedule with a coarse stage that the "
+                       "exemplar is large enough for (--preset fast, or --scales with a factor above 1)")
+            raise invalid("guide", f"on for {width}x{height}", allowed)
         origin = (0, 0) if whole else box[:2]
         stacked = self.material.pixels
         plan.check_job((width, height), tile, stacked.shape[2] * stacked.itemsize,
@@ -445,8 +451,12 @@ class Session:
         the exemplar) if the whole output of `size` (w, h) fits one window there (`ONE_WINDOW`); None if not.
         The coarsest, measured: a guide at scale 2 left the tiles only the full-resolution stage, and gravel's
         borders scored 1.29 (1.23 from scale 4), embark_2's lbp 4.2x the tiled grow's (1.05x)."""
-        usable = [s for s in self.schedule.scales if s > 1 and self._usable(s)]
-        return usable[0] if usable and max(size) // usable[0] <= ONE_WINDOW else None
+        coarsest = self._coarsest()
+        return coarsest if coarsest and max(size) // coarsest <= ONE_WINDOW else None
+
+    def _coarsest(self) -> int | None:
+        """The schedule's coarsest stage below full resolution that the exemplar has statistics for, if any."""
+        return next((s for s in self.schedule.scales if s > 1 and self._usable(s)), None)
 
     def _guide(self, size: tuple[int, int], box: Box, scale: int, callback: Callback) -> tuple[np.ndarray, np.ndarray]:
         """A grow's canvas and known mask, its new pixels the guide: the stages down to `scale` of the whole
