@@ -37,7 +37,8 @@ GUIDE_OVERLAP = 16
 # The histogram weight of a grow made as one window, times the preset's (`Session.synthesize`, `whole`).
 WHOLE_HISTOGRAM = 4.0
 # Peak bytes per value the network outputs up to pool4, forward and backward, with the Gram rows and the
-# optimizer: measured 16 (128x256 canvas) and 11 (256x512) on the CPU in bf16; the larger is kept.
+# optimizer: measured 16 (128x256 canvas) and 11 (256x512) on the CPU in bf16; the larger is kept. Measured
+# before the layers' backwards kept only the weights and the ReLU masks (`encoder._Conv`), so now an upper bound.
 MEMORY_PER_VALUE = 16
 
 
