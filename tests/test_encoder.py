@@ -1,8 +1,6 @@
 """The encoder's layers under autograd: the same features and gradients as torch's own layers, with only the
 weights and one byte per ReLU output kept for the backward."""
 
-import copy
-
 import pytest
 import torch
 import torch.nn.functional as F
@@ -27,7 +25,7 @@ def torch_layers(encoder: Encoder, image: torch.Tensor, wrap: bool) -> dict[str,
 
 
 def encoder_with(padding: str) -> Encoder:
-    encoder = copy.deepcopy(Encoder(random_weights(seed=4))).double()
+    encoder = Encoder(random_weights(seed=4)).double()
     encoder.pad_mode = padding
     return encoder
 

@@ -135,7 +135,7 @@ class Encoder(nn.Module):
     def layer(self, name: str, x: Tensor) -> Tensor:
         """One layer on its input `x`: a convolution's already padded by one pixel on each side. Where autograd
         records it, its backward keeps only what the input's gradient needs (`_Conv`, `_ReLU`, `_AvgPool`)."""
-        tracked = torch.is_grad_enabled() and x.requires_grad
+        tracked = _recorded(x)
         if name.startswith("conv"):
             conv = self.convs[name]
             return _Conv.apply(x, conv.weight, conv.bias) if tracked else conv(x)
@@ -166,9 +166,14 @@ class Encoder(nn.Module):
 def pad(x: Tensor, padding: tuple[int, int, int, int], mode: str) -> Tensor:
     """F.pad of `x` by `padding` (left, right, top, bottom) in `mode`; where autograd records a reflect pad, its
     backward keeps only the input's shape (`_ReflectPad`)."""
-    if mode == "reflect" and torch.is_grad_enabled() and x.requires_grad:
+    if mode == "reflect" and _recorded(x):
         return _ReflectPad.apply(x, padding)
     return F.pad(x, padding, mode=mode)
+
+
+def _recorded(x: Tensor) -> bool:
+    """Whether autograd records an operation on `x`, so that its backward's saved tensors count."""
+    return torch.is_grad_enabled() and x.requires_grad
 
 
 # The layers' backwards, written out so that each keeps only what the gradient of its input needs. Autograd's

@@ -421,13 +421,15 @@ class Session:
         tile = spec.tile or grow_tile((width, height), (ew, eh))
         # The grid is aligned with the exemplar's corner, unless one tile covers the whole output.
         whole = tile == (width, height)
-        guide = self.guide_scale((width, height)) if spec.guide and not whole else None
-        if spec.guide and not whole and guide is None:  # one window needs no guide; a tiled grow gets what it asked
-            coarsest = self._coarsest()
-            allowed = (f"an output of at most {coarsest * ONE_WINDOW} px a side, whose coarsest stage (scale "
-                       f"{coarsest}) fits one window" if coarsest else "a schedule with a coarse stage that the "
-                       "exemplar is large enough for (--preset fast, or --scales with a factor above 1)")
-            raise invalid("guide", f"on for {width}x{height}", allowed)
+        guide = None
+        if spec.guide and not whole:  # one window needs no guide; a tiled grow gets the one it asked for, or none
+            guide = self.guide_scale((width, height))
+            if guide is None:
+                coarsest = self._coarsest()
+                allowed = (f"an output of at most {coarsest * ONE_WINDOW} px a side, whose coarsest stage (scale "
+                           f"{coarsest}) fits one window" if coarsest else "a schedule with a coarse stage that "
+                           "the exemplar is large enough for (--preset fast, or --scales with a factor above 1)")
+                raise invalid("guide", f"on for {width}x{height}", allowed)
         origin = (0, 0) if whole else box[:2]
         stacked = self.material.pixels
         plan.check_job((width, height), tile, stacked.shape[2] * stacked.itemsize,
