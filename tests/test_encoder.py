@@ -61,10 +61,10 @@ def test_the_backward_keeps_the_weights_and_a_byte_per_relu_output_not_the_featu
     partial, _ = encoder.around(image.detach(), (0, 40, 20, 40), LAYERS)
     ours += saved_by(lambda: partial(image[:, :, :, 20:].detach().requires_grad_(True)))
     # the weights, ReLU's masks and the input transform's (1x1, RGB to RGB) input: no feature map
-    kept = [t for t in ours if t.untyped_storage().data_ptr() not in weights and t.dtype != torch.bool]
+    kept = [t for t in ours if t.untyped_storage().data_ptr() not in weights and t.dtype != torch.uint8]
     assert kept and all(t.shape[1] == 3 for t in kept)
     relus = sum(name.startswith("relu") for name in encoder.names[: encoder.names.index("pool4") + 1])
-    assert sum(t.dtype == torch.bool for t in ours) == 2 * relus
+    assert sum(t.dtype == torch.uint8 for t in ours) == 2 * relus
     theirs = saved_by(lambda: torch_layers(encoder, image, False))
     assert sum(t.shape[1] > 3 for t in theirs if t.untyped_storage().data_ptr() not in weights) >= 2 * relus
 

@@ -209,13 +209,16 @@ class _ReLU(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x: Tensor) -> Tensor:
         out = F.relu(x)
-        ctx.save_for_backward(out > 0)
+        ctx.save_for_backward((out > 0).view(torch.uint8))
         return out
 
     @staticmethod
     def backward(ctx, grad: Tensor):
+        # A product with the 0/1 bytes, not torch.where on a bool mask: the same values (a zero may come back
+        # as -0), and 15x faster on a bf16 channels_last layer of 64 x 256 x 256 (0.54 against 8.2 ms), which
+        # had made a bf16 evaluation 18-27% slower than autograd's own ReLU (docs/benchmarks.md).
         (positive,) = ctx.saved_tensors
-        return torch.where(positive, grad, 0)
+        return grad * positive
 
 
 class _AvgPool(torch.autograd.Function):
