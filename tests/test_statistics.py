@@ -2,7 +2,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from deeptiling.statistics import feature_rows, gram, gram_loss, gram_of_parts, layer_position_weights, reached
+from deeptiling.statistics import (feature_rows, gram, gram_loss, gram_of_parts, layer_position_weights, parts,
+                                   reached)
 
 
 def test_gram_by_hand():
@@ -42,10 +43,25 @@ def test_feature_rows_pass_a_channels_last_gradient_back():
     assert seen == [True]
 
 
+def masks(n: int, *rows: list[int]) -> list[torch.Tensor]:
+    """(n,) bool masks, one per list of rows."""
+    out = [torch.zeros(n, dtype=torch.bool) for _ in rows]
+    for mask, picked in zip(out, rows):
+        mask[picked] = True
+    return out
+
+
+def test_parts_order_the_rows_and_invert_the_order():
+    p = parts(*masks(6, [4, 1], [5], [0, 2]), torch.tensor([0.5]))
+    assert p.index.tolist() == [1, 4, 5, 0, 2] and p.ends == (2, 3)
+    # each row's place in the index; row 3, in no part, points past its end
+    assert p.inverse.tolist() == [3, 0, 4, 5, 1, 2]
+
+
 def test_gram_of_parts_by_hand():
     rows = torch.tensor([[1.0, 2], [3, 0], [0, 1], [5, 5]])
     # Row 0 in the region, row 1 fading in at weight 0.5, row 2 only in the merged image, row 3 in neither.
-    whole, own = gram_of_parts(rows, torch.tensor([0, 1, 2]), (1, 2), torch.tensor([0.5]), torch.eye(2), 1)
+    whole, own = gram_of_parts(rows, parts(*masks(4, [0], [1], [2]), torch.tensor([0.5])), torch.eye(2), 1)
     # Merged: rows 0-2 ([[1, 2], [2, 4]] + [[9, 0], [0, 0]] + [[0, 0], [0, 1]]) and the constant, over 4.
     assert torch.equal(whole, torch.tensor([[11.0, 2], [2, 6]]) / 4)
     # Own: row 0 and half of row 1, over 1.5.
@@ -56,12 +72,12 @@ def test_gram_of_parts_has_autograds_gradient():
     g = torch.Generator().manual_seed(0)
     rows = torch.randn(9, 3, dtype=torch.float64, generator=g, requires_grad=True)
     fading_weights = torch.rand(2, dtype=torch.float64, generator=g)
-    # Region 6, 1; fading 2, 8; the rest 5, 0, 7.
-    positions = torch.tensor([6, 1, 2, 8, 5, 0, 7])
-    assert torch.autograd.gradcheck(lambda r: gram_of_parts(r, positions, (2, 4), fading_weights), (rows,))
-    # Every row used (the gradient is then scattered into uninitialized memory, which it must fill).
-    every = torch.cat([positions, torch.tensor([3, 4])])
-    assert torch.autograd.gradcheck(lambda r: gram_of_parts(r, every, (2, 4), fading_weights), (rows,))
+    # Region 6, 1; fading 2, 8; the rest 5, 0, 7 (rows 3 and 4 in none: their gradient is 0).
+    some = parts(*masks(9, [6, 1], [2, 8], [5, 0, 7]), fading_weights)
+    assert torch.autograd.gradcheck(lambda r: gram_of_parts(r, some), (rows,))
+    # Every row used (the gradient then has no zero rows to add).
+    every = parts(*masks(9, [6, 1], [2, 8], [5, 0, 7, 3, 4]), fading_weights)
+    assert torch.autograd.gradcheck(lambda r: gram_of_parts(r, every), (rows,))
 
 
 def test_reached_positions_by_hand():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 import torch.nn.functional as F
 from scipy import ndimage
@@ -44,47 +46,71 @@ def at_least_fp32(values: Tensor) -> Tensor:
     return values.to(torch.promote_types(values.dtype, torch.float32))
 
 
+class Parts(NamedTuple):
+    """The rows of a layer's (N, C) features that `gram_of_parts` sums (`parts` makes them): `index`, first the
+    new region's wholly weighted positions, up to `ends[0]`, then its fading ones, up to `ends[1]`, weighted by
+    `fading_weights`, then the merged image's other positions; `inverse`, each row's place in `index`, or
+    len(index) for a row in none of them."""
+
+    index: Tensor
+    ends: tuple[int, int]
+    fading_weights: Tensor
+    inverse: Tensor
+
+    def to(self, device: torch.device) -> "Parts":
+        return Parts(self.index.to(device), self.ends, self.fading_weights.to(device), self.inverse.to(device))
+
+
+def parts(full: Tensor, fading: Tensor, rest: Tensor, fading_weights: Tensor) -> Parts:
+    """The `Parts` of three disjoint (N,) bool masks of the rows, the fading ones weighted by `fading_weights`."""
+    index = torch.cat([mask.nonzero()[:, 0] for mask in (full, fading, rest)])
+    inverse = torch.full((len(full),), len(index), dtype=torch.long)
+    inverse[index] = torch.arange(len(index))
+    return Parts(index, (int(full.sum()), int(full.sum() + fading.sum())), fading_weights, inverse)
+
+
 class _PartSums(torch.autograd.Function):
     """The sums of outer products behind `gram_of_parts`, with their backward written out: the rows are
-    gathered once (and made fp32), and the gradient scattered back once. Autograd's backward of the same sums
-    over three gathers scattered each gather's gradient into a zeroed copy of all rows and added the copies."""
+    gathered once (and made fp32), and the gradient put back in the rows' order once. Autograd's backward of
+    the same sums over three gathers scattered each gather's gradient into a zeroed copy of all rows and added
+    the copies."""
 
     @staticmethod
-    def forward(ctx, rows: Tensor, index: Tensor, ends: tuple[int, int], weights: Tensor) -> Tensor:
+    def forward(ctx, rows: Tensor, index: Tensor, ends: tuple[int, int], weights: Tensor, inverse: Tensor) -> Tensor:
         x = at_least_fp32(rows[index])
         full, fading, rest = x[: ends[0]], x[ends[0]: ends[1]], x[ends[1]:]
-        ctx.save_for_backward(x, index, weights)
-        ctx.ends, ctx.count = ends, rows.shape[0]
+        ctx.save_for_backward(x, weights, inverse)
+        ctx.ends = ends
         shared = full.T @ full
         merged = shared + fading.T @ fading + rest.T @ rest
         return torch.stack([merged, shared + (fading * weights[:, None]).T @ fading])
 
     @staticmethod
     def backward(ctx, grad: Tensor):
-        x, index, weights = ctx.saved_tensors
+        x, weights, inverse = ctx.saved_tensors
         (e1, e2), (merged, own) = ctx.ends, grad + grad.transpose(1, 2)
-        dx = torch.empty_like(x)
+        dx = torch.empty(len(x) + (len(x) < len(inverse)), x.shape[1], dtype=x.dtype, device=x.device)
         dx[:e1] = x[:e1] @ (merged + own)
         fading = x[e1:e2]
         dx[e1:e2] = fading @ merged + (fading * weights[:, None]) @ own
-        dx[e2:] = x[e2:] @ merged
-        rows = x.new_empty(ctx.count, x.shape[1]) if len(x) == ctx.count else x.new_zeros(ctx.count, x.shape[1])
-        return rows.index_copy_(0, index, dx), None, None, None
+        dx[e2: len(x)] = x[e2:] @ merged
+        dx[len(x):] = 0  # the rows in no part, where there are any
+        # A gather by the inverse, not a scatter by the index: index_copy_ took 2.4 ms for relu1_1's 80000 x 64
+        # rows of an extend, index_select 0.9 ms (the gradients are the same values in the same places).
+        return dx.index_select(0, inverse), None, None, None, None
 
 
-def gram_of_parts(rows: Tensor, positions: Tensor, ends: tuple[int, int], fading_weights: Tensor,
-                  constant: Tensor | None = None, constant_count: int = 0) -> tuple[Tensor, Tensor]:
-    """eq. (1) over several position sets at once, as `gram` with weights. `positions` indexes `rows` (N, C):
-    first the new region's wholly weighted positions, up to `ends[0]`; then its fading ones, up to `ends[1]`,
-    weighted by `fading_weights`; then the merged image's other positions. Returns the Gram of all of them
-    (plus, if given, `constant`, the sum of outer products of `constant_count` positions computed elsewhere)
-    and the Gram of the new region alone. Each outer product is summed once, and the weighted one only over
-    the few fading positions."""
-    whole, own = _PartSums.apply(rows, positions, ends, fading_weights)
+def gram_of_parts(rows: Tensor, parts: Parts, constant: Tensor | None = None,
+                  constant_count: int = 0) -> tuple[Tensor, Tensor]:
+    """eq. (1) over several position sets at once, as `gram` with weights: the `parts` of `rows` (N, C).
+    Returns the Gram of all of them (plus, if given, `constant`, the sum of outer products of `constant_count`
+    positions computed elsewhere) and the Gram of the new region alone. Each outer product is summed once, and
+    the weighted one only over the few fading positions."""
+    whole, own = _PartSums.apply(rows, parts.index, parts.ends, parts.fading_weights, parts.inverse)
     if constant is not None:
         whole = whole + constant
-    whole = whole / max(len(positions) + constant_count, 1)
-    return whole, own / (ends[0] + fading_weights.sum()).clamp_min(1e-12)
+    whole = whole / max(len(parts.index) + constant_count, 1)
+    return whole, own / (parts.ends[0] + parts.fading_weights.sum()).clamp_min(1e-12)
 
 
 def window_target(target: Tensor, constant: Tensor | None, changing: int, fixed: int) -> Tensor:

@@ -21,8 +21,8 @@ from .initialization import mirror_source, noise_init, period_init, seam_init
 from .poisson import SEAM_WIDTH, seam_correction
 from .spectrum import MIN_PERIOD, spectrum_loss, spectrum_view
 from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, at_least_fp32, dither_energy, dither_loss, fade_in, feature_rows,
-                         gram_loss, gram_of_parts, histogram_loss, layer_position_weights, quantiles, reached,
-                         shift_mask, shifted_gram, whole_blocks, window_target)
+                         gram_loss, gram_of_parts, histogram_loss, layer_position_weights, parts, quantiles,
+                         reached, shift_mask, shifted_gram, whole_blocks, window_target)
 
 LAYER_WEIGHTS = dict(zip(PAPER_LAYERS, PAPER_WEIGHTS))
 LBFGS_HISTORY = 50
@@ -236,8 +236,8 @@ class Objective:
             moving = layout.synth | layout.synth.flatten()[source].view_as(layout.synth)
         # Only the positions that the synthesized pixels reach are forwarded at each layer (exact: see
         # `Encoder.around`); those whose receptive field holds no synthesized pixel never change, so their outer
-        # products are summed once (`constant`). The rest, as one index tensor into each layer's box of feature
-        # rows (`positions`, see `gram_of_parts`): the cells wholly synthesized, those of them the region term
+        # products are summed once (`constant`). The rest, as the `Parts` of each layer's box of feature rows
+        # (`parts`, see `gram_of_parts`): the cells wholly synthesized, those of them the region term
         # fades in, and the other cells wholly valid. The shifted term's pairs reach across the boxes' edges:
         # with it the whole canvas is forwarded, every valid position counted as changing outside a window. On
         # a torus every position may see a synthesized pixel through the wrap: none is fixed.
@@ -255,7 +255,7 @@ class Objective:
         # from the known ones (`Schedule.region_fade`); 0 is a hard edge at the seam.
         fade = (fade_in(layout.known, region_fade, layout.wrap) if region_fade > 0 and region_weight > 0
                 else torch.ones(layout.size))
-        self.positions, self.ends, self.fading_weights, self.constant, self.constant_count = {}, {}, {}, {}, {}
+        self.parts, self.constant, self.constant_count = {}, {}, {}
         # The merged term's targets: with `window` (a grow or fill window) `window_target`'s, else the exemplar's
         # (eq. 2), as the region term's always are.
         self.merged_targets = {}
@@ -277,17 +277,15 @@ class Objective:
             cells_in = region[cells].flatten()
             full = cells_in & (weights > 1 - 1e-6)
             fading, rest = cells_in & ~full, (changing & ~region)[cells].flatten()
-            self.positions[layer] = torch.cat([part.nonzero()[:, 0] for part in (full, fading, rest)]).to(device)
-            self.ends[layer] = (int(full.sum()), int(full.sum() + fading.sum()))
-            self.fading_weights[layer] = weights[fading].to(device)
+            self.parts[layer] = parts(full, fading, rest, weights[fading]).to(device)
             self.merged_targets[layer] = window_target(targets[layer], self.constant.get(layer),
-                                                       len(self.positions[layer]), self.constant_count[layer]) \
+                                                       len(self.parts[layer].index), self.constant_count[layer]) \
                 if window else targets[layer]
         # Departure: the paper matches the merged image's statistics only. Where the new pixels are a small
         # part of the window (fills, grown tiles with context on several sides) that term barely sees them,
         # so a second term matches the statistics of the synthesized positions alone, at the layers where
         # they fill whole cells.
-        self.region_layers = [layer for layer in LAYER_WEIGHTS if region_weight > 0 and self.ends[layer][1]]
+        self.region_layers = [layer for layer in LAYER_WEIGHTS if region_weight > 0 and self.parts[layer].ends[1]]
         # Departure (regular textures): Berger and Memisevic's shifted Gram matrices of the merged image, over
         # the pairs of valid positions; the pairs that straddle the seam hold the new pixels' pattern in phase
         # with the original's. The paper has Gram matrices only.
@@ -373,8 +371,7 @@ class Objective:
             if self.shift_masks:  # one fp32 copy for both terms, so that their gradients add up in fp32
                 rows[layer] = at_least_fp32(rows[layer])
             grams[layer], region[layer] = gram_of_parts(
-                rows[layer], self.positions[layer], self.ends[layer], self.fading_weights[layer],
-                self.constant.get(layer), self.constant_count[layer])
+                rows[layer], self.parts[layer], self.constant.get(layer), self.constant_count[layer])
         loss = gram_loss(grams, self.merged_targets, LAYER_WEIGHTS)
         if self.region_layers:
             loss = loss + self.region_weight * gram_loss(
