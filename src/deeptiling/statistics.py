@@ -58,6 +58,7 @@ class Parts(NamedTuple):
     inverse: Tensor
 
     def to(self, device: torch.device) -> "Parts":
+        """The same parts, their tensors on `device`."""
         return Parts(self.index.to(device), self.ends, self.fading_weights.to(device), self.inverse.to(device))
 
 
@@ -100,17 +101,17 @@ class _PartSums(torch.autograd.Function):
         return dx.index_select(0, inverse), None, None, None, None
 
 
-def gram_of_parts(rows: Tensor, parts: Parts, constant: Tensor | None = None,
+def gram_of_parts(rows: Tensor, split: Parts, constant: Tensor | None = None,
                   constant_count: int = 0) -> tuple[Tensor, Tensor]:
-    """eq. (1) over several position sets at once, as `gram` with weights: the `parts` of `rows` (N, C).
+    """eq. (1) over several position sets at once, as `gram` with weights: the parts `split` of `rows` (N, C).
     Returns the Gram of all of them (plus, if given, `constant`, the sum of outer products of `constant_count`
     positions computed elsewhere) and the Gram of the new region alone. Each outer product is summed once, and
     the weighted one only over the few fading positions."""
-    whole, own = _PartSums.apply(rows, parts.index, parts.ends, parts.fading_weights, parts.inverse)
+    whole, own = _PartSums.apply(rows, split.index, split.ends, split.fading_weights, split.inverse)
     if constant is not None:
         whole = whole + constant
-    whole = whole / max(len(parts.index) + constant_count, 1)
-    return whole, own / (parts.ends[0] + parts.fading_weights.sum()).clamp_min(1e-12)
+    whole = whole / max(len(split.index) + constant_count, 1)
+    return whole, own / (split.ends[0] + split.fading_weights.sum()).clamp_min(1e-12)
 
 
 def window_target(target: Tensor, constant: Tensor | None, changing: int, fixed: int) -> Tensor:
