@@ -67,7 +67,8 @@ def parts(full: Tensor, fading: Tensor, rest: Tensor, fading_weights: Tensor) ->
     index = torch.cat([mask.nonzero()[:, 0] for mask in (full, fading, rest)])
     inverse = torch.full((len(full),), len(index), dtype=torch.long)
     inverse[index] = torch.arange(len(index))
-    return Parts(index, (int(full.sum()), int(full.sum() + fading.sum())), fading_weights, inverse)
+    wholly = int(full.sum())
+    return Parts(index, (wholly, wholly + int(fading.sum())), fading_weights, inverse)
 
 
 class _PartSums(torch.autograd.Function):
@@ -77,28 +78,29 @@ class _PartSums(torch.autograd.Function):
     the copies."""
 
     @staticmethod
-    def forward(ctx, rows: Tensor, index: Tensor, ends: tuple[int, int], weights: Tensor, inverse: Tensor) -> Tensor:
-        x = at_least_fp32(rows[index])
-        full, fading, rest = x[: ends[0]], x[ends[0]: ends[1]], x[ends[1]:]
-        ctx.save_for_backward(x, weights, inverse)
-        ctx.ends = ends
+    def forward(ctx, rows: Tensor, split: Parts) -> Tensor:
+        x = at_least_fp32(rows[split.index])
+        (e1, e2), weights = split.ends, split.fading_weights
+        full, fading, rest = x[:e1], x[e1:e2], x[e2:]
+        ctx.save_for_backward(x)
+        ctx.split = split  # no gradient flows to it
         shared = full.T @ full
         merged = shared + fading.T @ fading + rest.T @ rest
         return torch.stack([merged, shared + (fading * weights[:, None]).T @ fading])
 
     @staticmethod
     def backward(ctx, grad: Tensor):
-        x, weights, inverse = ctx.saved_tensors
-        (e1, e2), (merged, own) = ctx.ends, grad + grad.transpose(1, 2)
+        (x,), split = ctx.saved_tensors, ctx.split
+        (e1, e2), (merged, own), inverse = split.ends, grad + grad.transpose(1, 2), split.inverse
         dx = torch.empty(len(x) + (len(x) < len(inverse)), x.shape[1], dtype=x.dtype, device=x.device)
         dx[:e1] = x[:e1] @ (merged + own)
         fading = x[e1:e2]
-        dx[e1:e2] = fading @ merged + (fading * weights[:, None]) @ own
+        dx[e1:e2] = fading @ merged + (fading * split.fading_weights[:, None]) @ own
         dx[e2: len(x)] = x[e2:] @ merged
         dx[len(x):] = 0  # the rows in no part, where there are any
         # A gather by the inverse, not a scatter by the index: index_copy_ took 2.4 ms for relu1_1's 80000 x 64
         # rows of an extend, index_select 0.9 ms (the gradients are the same values in the same places).
-        return dx.index_select(0, inverse), None, None, None, None
+        return dx.index_select(0, inverse), None
 
 
 def gram_of_parts(rows: Tensor, split: Parts, constant: Tensor | None = None,
@@ -107,7 +109,7 @@ def gram_of_parts(rows: Tensor, split: Parts, constant: Tensor | None = None,
     Returns the Gram of all of them (plus, if given, `constant`, the sum of outer products of `constant_count`
     positions computed elsewhere) and the Gram of the new region alone. Each outer product is summed once, and
     the weighted one only over the few fading positions."""
-    whole, own = _PartSums.apply(rows, split.index, split.ends, split.fading_weights, split.inverse)
+    whole, own = _PartSums.apply(rows, split)
     if constant is not None:
         whole = whole + constant
     whole = whole / max(len(split.index) + constant_count, 1)
