@@ -21,6 +21,9 @@ def test_overrides():
     assert s.region_weight == 0 and s.seam_correction is False
     assert Options(preset="paper", seam_correction=True).schedule().seam_correction
     assert Options(scales=(1,)).schedule().iterations == (32,)  # the preset's full-resolution count
+    assert Options(fine_depth="pool3").schedule().fine_depth == "pool3"
+    assert Options(preset="draft").schedule().fine_depth == "pool2"
+    assert Options().schedule().fine_depth == PRESETS["paper"].fine_depth == "pool4"  # all of the paper's layers
 
 
 @pytest.mark.parametrize("kwargs, message", [
@@ -37,6 +40,7 @@ def test_overrides():
     ({"alpha": 0.0}, "alpha: got 0.0, expected a positive number"),
     ({"seed": 1.5}, "seed: got 1.5, expected a non-negative integer"),
     ({"seam_correction": "off"}, "seam_correction: got 'off', expected true or false"),
+    ({"fine_depth": "pool5"}, "fine_depth: got 'pool5', expected one of relu1_1, pool1, pool2, pool3, pool4"),
 ])
 def test_bad_options_name_the_parameter(kwargs, message):
     with pytest.raises(InvalidParameter, match=re.escape(message)):
@@ -48,6 +52,7 @@ def test_bad_options_name_the_parameter(kwargs, message):
     ({"region_fade": float("nan")}, "region_fade: got nan, expected a number >= 0"),
     ({"region_weight": -1.0}, "region_weight: got -1.0, expected a number >= 0"),
     ({"dither_weight": -0.5}, "dither_weight: got -0.5, expected a number >= 0"),
+    ({"fine_depth": "conv1_1"}, "fine_depth: got 'conv1_1', expected one of relu1_1, pool1, pool2, pool3, pool4"),
 ])
 def test_bad_schedules_name_the_parameter(kwargs, message):
     with pytest.raises(InvalidParameter, match=re.escape(message)):

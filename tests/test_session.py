@@ -9,7 +9,8 @@ from deeptiling import Cancelled, DeeptilingError, ExtendSpec, GrowSpec, Session
 from deeptiling.config import Options
 from deeptiling.config import Schedule
 from deeptiling.session import MEMORY_PER_VALUE
-from deeptiling.synthesis import Objective, _optimize
+from deeptiling.config import PAPER_LAYERS
+from deeptiling.synthesis import LAYER_WEIGHTS, Objective, _optimize, stage_layers
 
 
 def session(image, encoder, **overrides) -> Session:
@@ -110,6 +111,42 @@ def test_the_free_variable_is_the_tile_alone(texture, encoder):
     assert torch.equal(image[:, :, 48:], canvas[:, :, 48:])
     objective(free).backward()
     assert free.grad.abs().sum() > 0
+
+
+def test_an_objective_of_some_layers_is_eq_2_over_those_alone(texture, encoder):
+    s = session(texture, encoder)
+    from deeptiling.layouts import extend_layout
+
+    layout = extend_layout(s.exemplar, ExtendSpec("right")).layout
+    values = torch.rand(3, 48 * 48, generator=torch.Generator().manual_seed(0))  # in range: no penalty
+
+    def loss(layers: tuple[str, ...]) -> float:
+        objective = Objective(layout, s.targets(1), encoder, s.compute,
+                              layers={layer: LAYER_WEIGHTS[layer] for layer in layers})
+        assert objective.partial.names[-1] == layers[-1]  # the network stops at the deepest of them
+        return float(objective(values))
+
+    shallow, deep = loss(PAPER_LAYERS[:3]), loss(PAPER_LAYERS[3:])
+    assert shallow > 0 and deep > 0
+    assert shallow + deep == pytest.approx(loss(PAPER_LAYERS), rel=1e-5)
+
+
+def test_only_the_full_resolution_stage_stops_at_the_fine_depth(encoder, monkeypatch):
+    assert stage_layers(Schedule(fine_depth="pool2"), 2) == LAYER_WEIGHTS
+    assert stage_layers(Schedule(fine_depth="pool2"), 1) == {"relu1_1": 0.2, "pool1": 0.2, "pool2": 0.2}
+    assert stage_layers(Schedule(), 1) == LAYER_WEIGHTS
+    from deeptiling import synthesis
+
+    seen = []
+    original = synthesis.Objective.__init__
+
+    def spy(self, layout, *args, **kwargs):
+        original(self, layout, *args, **kwargs)
+        seen.append((layout.size, tuple(self.layers)))
+
+    monkeypatch.setattr(synthesis.Objective, "__init__", spy)
+    session(stripes(64, 64), encoder, scales=(2, 1), iterations=(2, 2), fine_depth="pool1").extend()
+    assert seen == [((32, 64), PAPER_LAYERS), ((64, 128), ("relu1_1", "pool1"))]
 
 
 def test_the_reported_losses_score_merged_image_and_tile(texture, encoder):

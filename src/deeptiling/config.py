@@ -14,6 +14,8 @@ DEVICES = ("auto", "cpu", "cuda", "mps")
 PRECISIONS = ("auto", "fp32", "bf16")
 MAP_KINDS = ("color", "normal", "height", "roughness", "metalness", "ao", "specular", "mask")
 CONVENTIONS = ("gl", "dx")
+# The paper's layers, shallow to deep: "layer1" (relu1_1), pool1..pool4 (`statistics.PAPER_WEIGHTS`).
+PAPER_LAYERS = ("relu1_1", "pool1", "pool2", "pool3", "pool4")
 
 
 # Where the exemplar sits in a grown output, as fractions of the free space left of and above it.
@@ -56,6 +58,8 @@ class Schedule:
     learning_rate: float = option(1.0, "step size (L-BFGS: initial step of its line search)")
     scales: tuple[int, ...] = option((4, 2, 1), "downsampling factor of each stage, coarse to fine")
     iterations: tuple[int, ...] = option((120, 80, 32), "optimizer iterations of each stage")
+    fine_depth: str = option("pool4", "deepest layer whose statistics the full-resolution stage matches (pool4: "
+                                      "all of the paper's; the coarser stages always match all)", PAPER_LAYERS)
     region_weight: float = option(1.0, "weight of matching the new pixels' own statistics (0: the paper's)")
     region_fade: float = option(0.0, "pixels over which that term fades in from the known pixels (0: a hard edge)")
     window_target: bool = option(False, "the merged term's target is the window's (`statistics.window_target`: "
@@ -73,6 +77,7 @@ class Schedule:
 
     def __post_init__(self):
         _check_choice("optimizer", self.optimizer, OPTIMIZERS)
+        _check_choice("fine_depth", self.fine_depth, PAPER_LAYERS)
         _check_positive("learning_rate", self.learning_rate)
         _check_non_negative("region_weight", self.region_weight)
         _check_non_negative("region_fade", self.region_fade)
@@ -93,10 +98,13 @@ class Schedule:
 PRESETS = {
     # Coarse-to-fine L-BFGS; the targets are recomputed at each scale. Reaches the paper's loss far sooner.
     "fast": Schedule(),
-    # Previews: the same recipe with fewer iterations, at about half fast's cost, speckled and mottled where
-    # fast is clean. 40, 12, 4 costs a third of fast but its Gram loss is 7x this one's: the full-resolution
-    # iterations are what a preview cannot drop (docs/benchmarks.md, "The partial forward").
-    "draft": Schedule(iterations=(60, 20, 8)),
+    # Previews: fewer iterations, and a last stage that matches the shallow layers only (relu1_1..pool2, a network
+    # that stops at pool2: `synthesis.stage_layers`), where each evaluation costs half as much, so it can run
+    # more of them. About a third of fast's cost (0.35x), mottled where fast is clean, but closer to it than
+    # the previous draft (60, 20, 8 iterations at all five layers, 0.44x): median gram 5.1x fast's against
+    # 7.3x, swd 4.0x against 4.6x, lbp 1.6x against 4.2x; worse on discs (embark_4's gram 2.4x the previous
+    # draft's: pale ghost discs). docs/benchmarks.md, "A draft at a third of fast".
+    "draft": Schedule(iterations=(40, 12, 14), fine_depth="pool2"),
     # As published: Adam, lr 5e-4, 100 000 iterations at full resolution.
     "paper": Schedule("adam", 5e-4, (1,), (100_000,), region_weight=0.0, histogram_weight=0.0, shift_weight=0.0,
                       seam_correction=False, period_init=False),
@@ -114,6 +122,10 @@ class Options:
         metavar="N[,N...]")
     scales: tuple[int, ...] | None = option(
         None, "downsampling factor per stage, coarse to fine, overriding the preset's", metavar="S[,S...]")
+    fine_depth: str | None = option(
+        None, "deepest layer whose statistics the full-resolution stage matches, overriding the preset's (fast "
+              "and paper pool4, all five of the paper's layers; draft pool2): shallower is faster, and departs "
+              "from the paper", PAPER_LAYERS)
     learning_rate: float | None = option(None, "optimizer step size, overriding the preset's")
     time_limit: float | None = option(None, "stop after this many seconds and keep the best result so far",
                                       metavar="SECONDS")
@@ -156,6 +168,8 @@ class Options:
         _check_choice("preset", self.preset, tuple(PRESETS))
         _check_choice("init", self.init, INITS)
         _check_choice("precision", self.precision, PRECISIONS)
+        if self.fine_depth is not None:
+            _check_choice("fine_depth", self.fine_depth, PAPER_LAYERS)
         if self.device.split(":")[0] not in DEVICES:
             raise invalid("device", self.device, f"one of {', '.join(DEVICES)} (or cuda:N)")
         if self.iterations is not None and any(not isinstance(n, int) or n < 1 for n in self.iterations):
@@ -181,7 +195,7 @@ class Options:
         if len(iterations) == 1:
             iterations = iterations * len(scales)
         overrides = {name: getattr(self, name) for name in ("learning_rate", "region_weight", "histogram_weight",
-                                                            "dither_weight", "seam_correction")
+                                                            "dither_weight", "seam_correction", "fine_depth")
                      if getattr(self, name) is not None}
         return replace(base, scales=tuple(scales), iterations=tuple(iterations), **overrides)
 

@@ -9,8 +9,9 @@ import torch.nn.functional as F
 from scipy import ndimage
 from torch import Tensor
 
-# The paper's layers and weights: "layer1" (relu1_1), pool1..pool4, 1/5 each.
-PAPER_LAYERS = ("relu1_1", "pool1", "pool2", "pool3", "pool4")
+from .config import PAPER_LAYERS
+
+# The paper's weights of its layers (`PAPER_LAYERS`), 1/5 each.
 PAPER_WEIGHTS = (0.2, 0.2, 0.2, 0.2, 0.2)
 
 

@@ -208,8 +208,9 @@ class Objective:
                  region_weight: float = 0.0, spectrum: SpectrumTerm | None = None,
                  region_fade: float = 0.0, shift: ShiftTerm | None = None,
                  histogram: HistogramTerm | None = None, window: bool = False, dither: DitherTerm | None = None,
-                 merged_histogram: bool = False, mirror: bool = True):
+                 merged_histogram: bool = False, mirror: bool = True, layers: dict[str, float] = LAYER_WEIGHTS):
         self.layout = layout
+        self.layers = layers  # eq. (2)'s layers and their weights
         self.region_weight = region_weight
         # Departure (regular textures): Liu et al.'s spectrum term on the new tile, weighted by how regular
         # the exemplar is (`spectrum.automatic_weight`); the paper has Gram matrices only.
@@ -247,10 +248,10 @@ class Objective:
             start = self._prepared(self.image(self.values(self.canvas)))
             if shift is None:
                 self.box = (int(ys[0]), int(ys[-1]) + 1, int(xs[0]), int(xs[-1]) + 1)
-                self.partial, static = encoder.around(start, self.box, tuple(LAYER_WEIGHTS))
+                self.partial, static = encoder.around(start, self.box, tuple(self.layers))
             else:  # a window with the shifted term: `window_target` needs the fixed positions' sums
                 with torch.no_grad():
-                    static = encoder(start, tuple(LAYER_WEIGHTS))
+                    static = encoder(start, tuple(self.layers))
         # Departure (seam line): with `region_fade` the region term's positions fade in over that many pixels
         # from the known ones (`Schedule.region_fade`); 0 is a hard edge at the seam.
         fade = (fade_in(layout.known, region_fade, layout.wrap) if region_fade > 0 and region_weight > 0
@@ -259,7 +260,7 @@ class Objective:
         # The merged term's targets: with `window` (a grow or fill window) `window_target`'s, else the exemplar's
         # (eq. 2), as the region term's always are.
         self.merged_targets = {}
-        for layer in LAYER_WEIGHTS:
+        for layer in self.layers:
             stride = encoder.stride(layer)
             valid = layer_position_weights(layout.valid, stride) > 0
             region = layer_position_weights(layout.synth, stride) > 0
@@ -285,18 +286,19 @@ class Objective:
         # part of the window (fills, grown tiles with context on several sides) that term barely sees them,
         # so a second term matches the statistics of the synthesized positions alone, at the layers where
         # they fill whole cells.
-        self.region_layers = [layer for layer in LAYER_WEIGHTS if region_weight > 0 and self.parts[layer].ends[1]]
+        self.region_layers = [layer for layer in self.layers if region_weight > 0 and self.parts[layer].ends[1]]
         # Departure (regular textures): Berger and Memisevic's shifted Gram matrices of the merged image, over
         # the pairs of valid positions; the pairs that straddle the seam hold the new pixels' pattern in phase
         # with the original's. The paper has Gram matrices only.
         self.shift, self.shift_masks, self.shift_weights = shift, {}, {}
         if shift is not None:
             masks = shift_masks(layout.valid, encoder, layout.wrap)
-            self.shift_masks = {key: mask.to(device) for key, mask in masks.items() if key in shift.targets}
+            self.shift_masks = {key: mask.to(device) for key, mask in masks.items()
+                                if key in shift.targets and key[0] in layers}
             # eq. (2)'s form over (layer, shift) pairs, each layer's weight shared by its shifts
             for layer, delta in self.shift_masks:
                 shifts = sum(key[0] == layer for key in self.shift_masks)
-                self.shift_weights[layer, delta] = LAYER_WEIGHTS[layer] / shifts
+                self.shift_weights[layer, delta] = self.layers[layer] / shifts
 
         # Departure: the new pixels' colour histogram is matched to the exemplar's (Risser et al. 2017). Gram
         # matrices pin neither the mean nor the spread of the values, and regions drifted to flat or saturated
@@ -361,21 +363,21 @@ class Objective:
     def __call__(self, free: Tensor) -> Tensor:
         image = self.image(free)
         if self.partial is None:
-            features = self.encoder(self._prepared(image), tuple(LAYER_WEIGHTS), self.layout.wrap)
+            features = self.encoder(self._prepared(image), tuple(self.layers), self.layout.wrap)
         else:
             y0, y1, x0, x1 = self.box
             features = self.partial(self._prepared(image[:, y0:y1, x0:x1]))
         grams, region, rows = {}, {}, {}
-        for layer in LAYER_WEIGHTS:
+        for layer in self.layers:
             rows[layer] = feature_rows(features[layer])
             if self.shift_masks:  # one fp32 copy for both terms, so that their gradients add up in fp32
                 rows[layer] = at_least_fp32(rows[layer])
             grams[layer], region[layer] = gram_of_parts(
                 rows[layer], self.parts[layer], self.constant.get(layer), self.constant_count[layer])
-        loss = gram_loss(grams, self.merged_targets, LAYER_WEIGHTS)
+        loss = gram_loss(grams, self.merged_targets, self.layers)
         if self.region_layers:
             loss = loss + self.region_weight * gram_loss(
-                region, self.targets, {layer: LAYER_WEIGHTS[layer] for layer in self.region_layers})
+                region, self.targets, {layer: self.layers[layer] for layer in self.region_layers})
         if self.shift_masks:
             shifted = {(layer, delta): shifted_gram(rows[layer], features[layer].shape[2:], mask, delta)
                        for (layer, delta), mask in self.shift_masks.items()}
@@ -391,6 +393,19 @@ class Objective:
             term, blocks = self.dither
             loss = loss + term.weight * dither_loss(dither_energy(image, blocks), term.reference)
         return loss + self.range_penalty(free)
+
+
+def stage_layers(schedule: Schedule, scale: int) -> dict[str, float]:
+    """Eq. (2)'s layers and weights at a stage of `schedule`: all of the paper's, but at full resolution only
+    those down to `Schedule.fine_depth`.
+
+    Departure (the `draft` preset): the large-scale structure is laid out by the coarse stages, and the deep
+    layers are most of the network's work (pool3 and pool4's convolutions are 3/4 of its FLOPs to pool4), so a
+    preview's last stage matches the shallow layers only, each still at its weight of 1/5."""
+    if scale > 1:
+        return LAYER_WEIGHTS
+    depth = PAPER_LAYERS.index(schedule.fine_depth) + 1
+    return dict(list(LAYER_WEIGHTS.items())[:depth])
 
 
 def initial(layout: Layout, init: str, alpha: float, generator: torch.Generator,
@@ -462,7 +477,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
                               None if shift_at is None or index or guided else shift_at(scale),  # see SHIFT_LAYERS
                               None if histogram_at is None else histogram_at(scale), schedule.window_target,
                               None if dither_at is None else dither_at(scale), schedule.merged_histogram,
-                              mirror=not guided)
+                              mirror=not guided, layers=stage_layers(schedule, scale))
         values = objective.values(free.to(compute.device))
         # (no new pixels to optimize: a guided tile far from known ones keeps its guide at the guide's scale)
         if (deadline is None or time.perf_counter() < deadline) and optimized.synth.any():
