@@ -6,10 +6,8 @@ import torch
 
 from conftest import TINY, stripes
 from deeptiling import Cancelled, DeeptilingError, ExtendSpec, GrowSpec, Session, StageStarted, Step
-from deeptiling.config import Options
-from deeptiling.config import Schedule
+from deeptiling.config import PAPER_LAYERS, Options, Schedule
 from deeptiling.session import MEMORY_PER_VALUE
-from deeptiling.config import PAPER_LAYERS
 from deeptiling.synthesis import LAYER_WEIGHTS, Objective, _optimize, stage_layers
 
 
@@ -131,10 +129,12 @@ def test_an_objective_of_some_layers_is_eq_2_over_those_alone(texture, encoder):
     assert shallow + deep == pytest.approx(loss(PAPER_LAYERS), rel=1e-5)
 
 
-def test_only_the_full_resolution_stage_stops_at_the_fine_depth(encoder, monkeypatch):
-    assert stage_layers(Schedule(fine_depth="pool2"), 2) == LAYER_WEIGHTS
-    assert stage_layers(Schedule(fine_depth="pool2"), 1) == {"relu1_1": 0.2, "pool1": 0.2, "pool2": 0.2}
-    assert stage_layers(Schedule(), 1) == LAYER_WEIGHTS
+def test_only_a_full_resolution_stage_after_a_coarser_one_stops_at_the_fine_depth(encoder, monkeypatch):
+    shallow = Schedule(fine_depth="pool2")
+    assert stage_layers(shallow, 2, True) == stage_layers(shallow, 2, False) == LAYER_WEIGHTS
+    assert stage_layers(shallow, 1, True) == {"relu1_1": 0.2, "pool1": 0.2, "pool2": 0.2}
+    assert stage_layers(shallow, 1, False) == LAYER_WEIGHTS  # no coarser stage laid out the large structure
+    assert stage_layers(Schedule(), 1, True) == LAYER_WEIGHTS
     from deeptiling import synthesis
 
     seen = []
@@ -147,6 +147,20 @@ def test_only_the_full_resolution_stage_stops_at_the_fine_depth(encoder, monkeyp
     monkeypatch.setattr(synthesis.Objective, "__init__", spy)
     session(stripes(64, 64), encoder, scales=(2, 1), iterations=(2, 2), fine_depth="pool1").extend()
     assert seen == [((32, 64), PAPER_LAYERS), ((64, 128), ("relu1_1", "pool1"))]
+    seen.clear()
+    session(stripes(), encoder, scales=(2, 1), iterations=(2, 2), fine_depth="pool1").extend()  # 24 px: no scale 2
+    assert seen == [((48, 96), PAPER_LAYERS)]
+
+
+def test_the_shifted_gram_matrices_keep_to_the_objective_s_layers(encoder):
+    s = session(stripes(64, 64), encoder, shift_weight=10.0)
+    from deeptiling.layouts import extend_layout
+
+    layout = extend_layout(s.exemplar, ExtendSpec("right")).layout
+    shallow = {layer: LAYER_WEIGHTS[layer] for layer in PAPER_LAYERS[:3]}
+    objective = Objective(layout, s.targets(1), encoder, s.compute, shift=s._shift(1), layers=shallow)
+    assert {layer for layer, _ in objective.shift_masks} == {"pool1", "pool2"}
+    assert torch.isfinite(objective(objective.values(torch.rand(3, 64, 128))))
 
 
 def test_the_reported_losses_score_merged_image_and_tile(texture, encoder):

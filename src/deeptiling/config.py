@@ -58,8 +58,9 @@ class Schedule:
     learning_rate: float = option(1.0, "step size (L-BFGS: initial step of its line search)")
     scales: tuple[int, ...] = option((4, 2, 1), "downsampling factor of each stage, coarse to fine")
     iterations: tuple[int, ...] = option((120, 80, 32), "optimizer iterations of each stage")
-    fine_depth: str = option("pool4", "deepest layer whose statistics the full-resolution stage matches (pool4: "
-                                      "all of the paper's; the coarser stages always match all)", PAPER_LAYERS)
+    fine_depth: str = option("pool4", "deepest layer whose statistics the full-resolution stage matches after a "
+                                      "coarser stage (pool4: all of the paper's; the coarser stages, and a "
+                                      "full-resolution stage with none before it, match all)", PAPER_LAYERS)
     region_weight: float = option(1.0, "weight of matching the new pixels' own statistics (0: the paper's)")
     region_fade: float = option(0.0, "pixels over which that term fades in from the known pixels (0: a hard edge)")
     window_target: bool = option(False, "the merged term's target is the window's (`statistics.window_target`: "
@@ -115,7 +116,8 @@ PRESETS = {
 class Options:
     """Synthesis options shared by every command."""
 
-    preset: str = option("fast", "schedule: fast (multi-scale L-BFGS) or paper (Adam as published)",
+    preset: str = option("fast", "schedule: fast (multi-scale L-BFGS), draft (previews at about a third of "
+                                 "fast's cost) or paper (Adam as published)",
                          tuple(PRESETS))
     iterations: tuple[int, ...] | None = option(
         None, "iterations per stage, overriding the preset's: one number for all stages or one per stage",
@@ -123,9 +125,9 @@ class Options:
     scales: tuple[int, ...] | None = option(
         None, "downsampling factor per stage, coarse to fine, overriding the preset's", metavar="S[,S...]")
     fine_depth: str | None = option(
-        None, "deepest layer whose statistics the full-resolution stage matches, overriding the preset's (fast "
-              "and paper pool4, all five of the paper's layers; draft pool2): shallower is faster, and departs "
-              "from the paper", PAPER_LAYERS)
+        None, "deepest layer whose statistics the full-resolution stage matches after a coarser one, overriding "
+              "the preset's: relu1_1, pool1, pool2, pool3 or pool4 (all five of the paper's layers); shallower is "
+              "faster, and departs from the paper", PAPER_LAYERS, metavar="LAYER")
     learning_rate: float | None = option(None, "optimizer step size, overriding the preset's")
     time_limit: float | None = option(None, "stop after this many seconds and keep the best result so far",
                                       metavar="SECONDS")

@@ -13,14 +13,14 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from . import lbfgs
-from .config import Options, Schedule
+from .config import PAPER_LAYERS, Options, Schedule
 from .encoder import Encoder
 from .events import Callback, StageStarted, Step
 from .hardware import Compute
 from .initialization import mirror_source, noise_init, period_init, seam_init
 from .poisson import SEAM_WIDTH, seam_correction
 from .spectrum import MIN_PERIOD, spectrum_loss, spectrum_view
-from .statistics import (PAPER_LAYERS, PAPER_WEIGHTS, at_least_fp32, dither_energy, dither_loss, fade_in, feature_rows,
+from .statistics import (PAPER_WEIGHTS, at_least_fp32, dither_energy, dither_loss, fade_in, feature_rows,
                          gram_loss, gram_of_parts, histogram_loss, layer_position_weights, parts, quantiles,
                          reached, shift_mask, shifted_gram, whole_blocks, window_target)
 
@@ -294,7 +294,7 @@ class Objective:
         if shift is not None:
             masks = shift_masks(layout.valid, encoder, layout.wrap)
             self.shift_masks = {key: mask.to(device) for key, mask in masks.items()
-                                if key in shift.targets and key[0] in layers}
+                                if key in shift.targets and key[0] in self.layers}
             # eq. (2)'s form over (layer, shift) pairs, each layer's weight shared by its shifts
             for layer, delta in self.shift_masks:
                 shifts = sum(key[0] == layer for key in self.shift_masks)
@@ -395,14 +395,16 @@ class Objective:
         return loss + self.range_penalty(free)
 
 
-def stage_layers(schedule: Schedule, scale: int) -> dict[str, float]:
-    """Eq. (2)'s layers and weights at a stage of `schedule`: all of the paper's, but at full resolution only
-    those down to `Schedule.fine_depth`.
+def stage_layers(schedule: Schedule, scale: int, after_coarser: bool) -> dict[str, float]:
+    """Eq. (2)'s layers and weights at a stage of `schedule`: all of the paper's, but at full resolution after
+    a coarser stage (`after_coarser`) only those down to `Schedule.fine_depth`.
 
     Departure (the `draft` preset): the large-scale structure is laid out by the coarse stages, and the deep
     layers are most of the network's work (pool3 and pool4's convolutions are 3/4 of its FLOPs to pool4), so a
-    preview's last stage matches the shallow layers only, each still at its weight of 1/5."""
-    if scale > 1:
+    preview's last stage matches the shallow layers only, each still at its weight of 1/5. A synthesis whose
+    coarse stages are all left out (`--scales 1`, or an exemplar too small for them) has no stage that lays
+    out that structure, so its one stage matches all five."""
+    if scale > 1 or not after_coarser:
         return LAYER_WEIGHTS
     depth = PAPER_LAYERS.index(schedule.fine_depth) + 1
     return dict(list(LAYER_WEIGHTS.items())[:depth])
@@ -477,7 +479,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
                               None if shift_at is None or index or guided else shift_at(scale),  # see SHIFT_LAYERS
                               None if histogram_at is None else histogram_at(scale), schedule.window_target,
                               None if dither_at is None else dither_at(scale), schedule.merged_histogram,
-                              mirror=not guided, layers=stage_layers(schedule, scale))
+                              mirror=not guided, layers=stage_layers(schedule, scale, index > 0))
         values = objective.values(free.to(compute.device))
         # (no new pixels to optimize: a guided tile far from known ones keeps its guide at the guide's scale)
         if (deadline is None or time.perf_counter() < deadline) and optimized.synth.any():
