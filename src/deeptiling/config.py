@@ -170,8 +170,6 @@ class Options:
         _check_choice("preset", self.preset, tuple(PRESETS))
         _check_choice("init", self.init, INITS)
         _check_choice("precision", self.precision, PRECISIONS)
-        if self.fine_depth is not None:
-            _check_choice("fine_depth", self.fine_depth, PAPER_LAYERS)
         if self.device.split(":")[0] not in DEVICES:
             raise invalid("device", self.device, f"one of {', '.join(DEVICES)} (or cuda:N)")
         if self.iterations is not None and any(not isinstance(n, int) or n < 1 for n in self.iterations):
