@@ -10,7 +10,7 @@ from conftest import TINY, record_schedules, stripes
 from deeptiling import DeeptilingError, ExtendSpec, Options, Session, from_array
 from deeptiling.config import PRESETS, GrowSpec, Schedule, TileableSpec, WangSpec
 from deeptiling.layouts import extend_layout
-from deeptiling.statistics import histogram_directions, histogram_loss, quantiles
+from deeptiling.statistics import histogram_directions, histogram_loss, quantiles, sorted_rows
 from deeptiling.synthesis import HistogramTerm, Layout, Objective
 
 
@@ -41,6 +41,18 @@ def test_the_loss_compares_sorted_projections_whatever_the_pixels_order():
     two = torch.tensor([[0.0, 1.0, 2.0], [1.0, 2.0, 3.0]])
     diagonal = torch.tensor([[1.0, 1.0]]) / 2 ** 0.5
     assert float(histogram_loss(two, diagonal, torch.tensor([[1.0, 3.0, 5.0]]) / 2 ** 0.5)) == pytest.approx(0)
+
+
+def test_sorted_rows_sorts_each_row_and_sends_the_gradient_back_to_each_value_s_place():
+    values = torch.tensor([[3.0, 1.0, 2.0], [0.5, 0.5, -1.0]], requires_grad=True)
+    out = sorted_rows(values)
+    assert torch.equal(out.detach(), torch.tensor([[1.0, 2.0, 3.0], [-1.0, 0.5, 0.5]]))
+    out.backward(torch.tensor([[10.0, 20.0, 30.0], [1.0, 2.0, 2.0]]))  # the tied values get the same weight
+    assert torch.equal(values.grad, torch.tensor([[30.0, 10.0, 20.0], [2.0, 2.0, 1.0]]))
+    # Against torch.sort, on rows with many ties (clamped, as the loss's pixels are) and in bf16.
+    wide = (torch.randn(8, 4096, generator=torch.Generator().manual_seed(1)) * 0.6 + 0.5).clamp(0, 1)
+    assert torch.equal(sorted_rows(wide), wide.sort(1).values)
+    assert torch.equal(sorted_rows(wide.bfloat16()), wide.bfloat16().sort(1).values)
 
 
 def test_with_fixed_pixels_the_loss_is_the_merged_pixels_distance_per_moving_pixel():

@@ -216,6 +216,28 @@ def test_a_canvas_that_cannot_fit_in_memory_is_refused_before_work(texture, enco
     assert started
 
 
+def test_the_memory_check_sizes_each_stage_to_the_deepest_layer_it_matches(encoder, monkeypatch):
+    # A last stage down to pool2 after a coarse stage to pool4: the most activations are the larger of the
+    # two, not the full-resolution canvas's down to pool4.
+    texture = stripes(96, 96)
+    s = session(texture, encoder, scales=(2, 1), iterations=(1, 1), fine_depth="pool2")
+    assert s._usable(2)
+    need = MEMORY_PER_VALUE * max(encoder.activations(96, 192, "pool2"), encoder.activations(48, 96, "pool4"))
+    assert need < MEMORY_PER_VALUE * encoder.activations(96, 192, "pool4")
+    started = []
+    monkeypatch.setattr("deeptiling.session.synthesize", lambda layout, *a: started.append(1) or layout.canvas)
+    monkeypatch.setattr("deeptiling.session.available_memory", lambda device: need - 1)
+    with pytest.raises(DeeptilingError, match="memory: synthesizing a 192x96 canvas"):
+        s.extend(ExtendSpec("right"))
+    monkeypatch.setattr("deeptiling.session.available_memory", lambda device: need)
+    s.extend(ExtendSpec("right"))
+    assert started
+    # Without a coarse stage before it, the one stage matches all five layers, and needs them.
+    alone = session(texture, encoder, scales=(1,), iterations=(1,), fine_depth="pool2")
+    with pytest.raises(DeeptilingError, match="memory: synthesizing a 192x96 canvas"):
+        alone.extend(ExtendSpec("right"))
+
+
 def test_out_of_memory_during_synthesis_is_one_message_with_the_fix(texture, encoder, monkeypatch):
     def exhausted(*args, **kwargs):
         raise torch.OutOfMemoryError("CUDA out of memory. Tried to allocate 2.00 GiB")

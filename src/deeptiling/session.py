@@ -26,7 +26,8 @@ from .statistics import (dither_energy, feature_rows, gram, gram_loss, histogram
 from .metrics import centre_crop
 from .spectrum import SPECTRUM_WEIGHT, lattice, modulus, regular_weight, spectrum_view
 from .synthesis import (LAYER_WEIGHTS, REGION_FADE, SHIFT_LAYERS, DitherTerm, HistogramTerm, Layout, ShiftTerm,
-                        SpectrumTerm, covered, downsample, shift_masks, synthesize, synthesized_box)
+                        SpectrumTerm, covered, downsample, shift_masks, stage_layers, synthesize,
+                        synthesized_box)
 from .material import Map, Material, as_material
 from .texture import Texture
 from .wang import BORDER, WangSet, complete_set, corner_blocks
@@ -276,10 +277,13 @@ class Session:
 
     def check_memory(self, width: int, height: int, advice: str) -> None:
         """Refuse, before any work, a canvas (or a tile's window) of `width` x `height` whose synthesis would
-        not fit in the device's available memory; `advice` says what to pass instead."""
-        deepest = max(LAYER_WEIGHTS, key=self.encoder.names.index)
-        maps = len(self.material.maps)
-        need = MEMORY_PER_VALUE * maps * self.encoder.activations(height, width, deepest)
+        not fit in the device's available memory; `advice` says what to pass instead. The need is that of the
+        stage that holds the most activations: each stage's size, down to the deepest layer it matches."""
+        scales = [s for s in self.schedule.scales if self._usable(s)]  # the stages `synthesize` runs
+        deepest = [max(stage_layers(self.schedule, s, i > 0), key=self.encoder.names.index)
+                   for i, s in enumerate(scales)]
+        need = MEMORY_PER_VALUE * len(self.material.maps) * max(
+            self.encoder.activations(height // s, width // s, layer) for s, layer in zip(scales, deepest))
         have = available_memory(self.compute.device)
         if have is not None and need > have:
             raise DeeptilingError(f"memory: synthesizing a {width}x{height} canvas needs about {need / 1e9:.1f} GB "

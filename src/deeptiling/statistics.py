@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from scipy import ndimage
@@ -185,7 +186,19 @@ def histogram_loss(values: Tensor, directions: Tensor, target: Tensor, fixed: Te
     hard as without them."""
     projected = directions @ values
     merged = projected if fixed is None else torch.cat([projected, fixed], 1)
-    return (merged.sort(1).values - target).pow(2).sum() / projected.numel()
+    return (sorted_rows(merged) - target).pow(2).sum() / projected.numel()
+
+
+def sorted_rows(values: Tensor) -> Tensor:
+    """`values` (D, n) sorted along each row, differentiable as `Tensor.sort` is: the gradient goes back to each
+    value's own place. On the CPU the order is NumPy's `argsort`, which sorts with SIMD (x86-simd-sort): 8 x 65536
+    values in 6.5 ms against `torch.sort`'s 23.6 ms on an AMD CPU, 2.4x faster on an Intel one
+    (docs/benchmarks.md, "The histogram term's sort by NumPy, again"). The values come out the same; ties,
+    equal values, may come in another order."""
+    if values.device.type != "cpu":
+        return values.sort(1).values
+    order = np.argsort(values.detach().float().numpy(), axis=1)  # NumPy has no bf16
+    return values.gather(1, torch.from_numpy(order))
 
 
 # The 2x2 checkerboard: the one pattern at the image's Nyquist frequency along both axes, which a 2x2 average
