@@ -60,7 +60,10 @@ _RSS = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:]); "
 
 
 def deeptiling_cmd(src: Path, args: list[str]) -> tuple[list[str], dict]:
-    env = {**os.environ, "PYTHONPATH": str(src)}
+    # Bytecode caches are written and used, as in an installed package: where PYTHONDONTWRITEBYTECODE is set
+    # (this workplace sets it), every process compiled deeptiling's modules again, about 0.2 s of each job.
+    env = {key: value for key, value in os.environ.items() if key != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPATH"] = str(src)
     return [sys.executable, "-m", "deeptiling.cli", *args], env
 
 
