@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import signal
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -98,3 +99,19 @@ def record_schedules(monkeypatch, field: str) -> list:
 
     monkeypatch.setattr("deeptiling.session.synthesize", record)
     return seen
+
+
+def imported_by_an_extend(module: str) -> bool:
+    """Whether a fresh process that imports the CLI and runs a tiny extend (a random encoder, no weights) has
+    imported `module`: for the imports that cost every process time and only some jobs need."""
+    code = ("import sys, torch\n"
+            "import deeptiling.cli\n"
+            "from deeptiling.config import Options\n"
+            "from deeptiling.encoder import Encoder, random_weights\n"
+            "from deeptiling.session import Session\n"
+            "image = (torch.rand(40, 40, 3) * 255).to(torch.uint8).numpy()\n"
+            "Session(image, Options(scales=(1,), iterations=(3,), device='cpu', precision='fp32'),\n"
+            "        encoder=Encoder(random_weights(seed=0))).extend()\n"
+            f"print({module!r} in sys.modules)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return done.stdout.strip() == "True"

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import pytest
 import torch
 
+from conftest import imported_by_an_extend
 from deeptiling.lbfgs import minimize, two_loop
 
 
@@ -109,13 +107,4 @@ def test_two_loop_meets_the_secant_condition_and_inverts_a_quadratic():
 
 def test_does_not_import_torch_dynamo():
     # The reason it exists: every torch.optim optimizer imports torch._dynamo when constructed (1.1 s, 150 MB).
-    code = ("import sys, torch\n"
-            "from deeptiling.config import Options\n"
-            "from deeptiling.encoder import Encoder, random_weights\n"
-            "from deeptiling.session import Session\n"
-            "image = (torch.rand(40, 40, 3) * 255).to(torch.uint8).numpy()\n"
-            "Session(image, Options(scales=(1,), iterations=(3,), device='cpu', precision='fp32'),\n"
-            "        encoder=Encoder(random_weights(seed=0))).extend()\n"
-            "print('torch._dynamo' in sys.modules)\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert done.stdout.strip() == "False"
+    assert not imported_by_an_extend("torch._dynamo")

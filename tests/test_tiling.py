@@ -12,7 +12,7 @@ import pytest
 import torch
 from PIL import Image
 
-from conftest import GUIDED, TINY, record_schedules, stripes
+from conftest import GUIDED, TINY, imported_by_an_extend, record_schedules, stripes
 from deeptiling import DeeptilingError, ExtendSpec, Session, from_array, load
 from deeptiling.cli import main
 from deeptiling.config import ANCHORS, FillSpec, GrowSpec, WangSpec
@@ -589,3 +589,8 @@ def test_wang_interiors_keep_eq_2_s_target(encoder, monkeypatch):
     seen = record_schedules(monkeypatch, "window_target")
     Session(stripes(64, 64), TINY, encoder=encoder).wang(WangSpec(colors=2))  # closed windows
     assert len(seen) > 1 and set(seen) == {False}
+
+
+def test_a_job_without_a_store_does_not_import_zarr():
+    # zarr takes about 0.2 s to import; only a tiled job's store needs it (the grow tests above open stores).
+    assert not imported_by_an_extend("zarr")

@@ -14,14 +14,17 @@ import json
 import shutil
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import zarr
 
 from .errors import DeeptilingError
 from .formats import TIFF_SUFFIXES, TIFF_TILE, check_output, save, save_tiff
 from .layouts import Box
 from .material import Material, to_convention
+
+if TYPE_CHECKING:
+    import zarr
 
 STORE_VERSION = 2
 Location = str | Path  # a local directory, or an fsspec URL such as s3://bucket/job.zarr
@@ -152,6 +155,10 @@ def _damaged(group: zarr.Group, why) -> DeeptilingError:
 
 
 def _open_group(location: Location, mode: str) -> zarr.Group:
+    # zarr is imported here, not with the module: it takes about 0.2 s, which every extend, fill or tileable
+    # process paid before any work, and only tiled jobs open a store (docs/benchmarks.md, "zarr's import").
+    import zarr
+
     try:
         return zarr.open_group(str(location), mode=mode)
     except ImportError as e:  # an fsspec protocol whose package is not installed (s3fs, gcsfs...)
@@ -174,9 +181,11 @@ def _existing(location: Location) -> zarr.Group | None:
                 return None
             raise DeeptilingError(f"resume: {path} is not a deeptiling store (an older version's state, or other "
                                   "files); delete it to start over, or pass another --store")
+    from zarr.errors import GroupNotFoundError  # as in _open_group
+
     try:
         group = _open_group(location, "r+")
-    except (FileNotFoundError, zarr.errors.GroupNotFoundError):
+    except (FileNotFoundError, GroupNotFoundError):
         return None
     return group if "fingerprint" in group.attrs else None
 
