@@ -49,10 +49,12 @@ def test_sorted_rows_sorts_each_row_and_sends_the_gradient_back_to_each_value_s_
     assert torch.equal(out.detach(), torch.tensor([[1.0, 2.0, 3.0], [-1.0, 0.5, 0.5]]))
     out.backward(torch.tensor([[10.0, 20.0, 30.0], [1.0, 2.0, 2.0]]))  # the tied values get the same weight
     assert torch.equal(values.grad, torch.tensor([[30.0, 10.0, 20.0], [2.0, 2.0, 1.0]]))
-    # Against torch.sort, on rows with many ties (clamped, as the loss's pixels are) and in bf16.
+    # Against torch.sort, on rows with many ties (clamped, as the loss's pixels are), in bf16 and in fp64.
     wide = (torch.randn(8, 4096, generator=torch.Generator().manual_seed(1)) * 0.6 + 0.5).clamp(0, 1)
     assert torch.equal(sorted_rows(wide), wide.sort(1).values)
     assert torch.equal(sorted_rows(wide.bfloat16()), wide.bfloat16().sort(1).values)
+    close = torch.tensor([[1.0 + 1e-12, 1.0]], dtype=torch.float64)  # equal in fp32, not in fp64
+    assert torch.equal(sorted_rows(close), close.sort(1).values)
 
 
 def test_with_fixed_pixels_the_loss_is_the_merged_pixels_distance_per_moving_pixel():

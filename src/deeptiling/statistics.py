@@ -197,7 +197,7 @@ def sorted_rows(values: Tensor) -> Tensor:
     equal values, may come in another order."""
     if values.device.type != "cpu":
         return values.sort(1).values
-    order = np.argsort(values.detach().float().numpy(), axis=1)  # NumPy has no bf16
+    order = np.argsort(at_least_fp32(values.detach()).numpy(), axis=1)  # NumPy has no bf16
     return values.gather(1, torch.from_numpy(order))
 
 
