@@ -1,7 +1,7 @@
 """Speed in network evaluations, old code against new and the patch-based peer, side by side in one run.
 
     .venv/bin/python benchmarks/speed.py --baseline /path/to/worktree-of-previous-main [--peer] [--grow 2] \
-        [--presets fast,draft] [--variant 'NAME=EXTEND FLAGS' ...]
+        [--presets fast,draft] [--variant 'NAME=EXTEND FLAGS' ...] [--repeat 2]
 
 The unit is one reference evaluation: a plain `nn.Sequential` of VGG19's convolutions (reflect padding), ReLUs
 and 2x2 average pooling up to pool4, forward and backward of the pool4 output, at 256x512, bf16 autocast and
@@ -12,7 +12,8 @@ start to exit, over that unit.
 
 For each shared texture (a centre crop of --size, alpha dropped), each version runs
 `deeptiling extend CROP -o OUT -q` in its own process (PYTHONPATH set to that version's src/); its peak RSS
-is the child's. The peer is Embark's `texture-synthesis` CLI, extending by `--inpaint` with the original as
+is the child's; with --repeat N each version runs N times per texture, every other round in the reverse order,
+and the fastest run (and the highest peak RSS) is kept. The peer is Embark's `texture-synthesis` CLI, extending by `--inpaint` with the original as
 the example. Every output is then scored by this checkout's `evaluate` (gram, swd, lbp, the band seam), so
 all are measured the same way, and `bridge`: the mean step of the seam's first three pairs of columns over
 the exemplar's (`BRIDGE_PAIRS`). With --grow N, the first N textures are also grown to twice the size in both
@@ -128,8 +129,13 @@ def main() -> None:
     parser.add_argument("--variant", action="append", default=[], metavar="NAME=FLAGS", type=variant,
                         help="also run the new code with these extend flags (e.g. 'i24=--iterations 120,80,24'), "
                              "named new-NAME; repeatable")
+    parser.add_argument("--repeat", type=int, default=1, metavar="N",
+                        help="run each version's extend N times per texture, alternating the order, and keep the "
+                             "fastest (the outputs are the same each time: the seed is fixed)")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "out" / "speed")
     args = parser.parse_args()
+    if args.repeat < 1:
+        parser.error(f"--repeat: got {args.repeat}, expected 1 or more")
 
     import deeptiling
 
@@ -161,11 +167,18 @@ def main() -> None:
             crop = work / f"{path.stem}.png"
             deeptiling.save(crop_pixels, crop)
             session = deeptiling.Session(crop_pixels, deeptiling.Options(precision="fp32"))
-            runs = {}
-            for name, (src, extra) in versions.items():
-                out = args.out / f"{path.stem}_{name}.png"
-                runs[name] = timed(*deeptiling_cmd(src, ["extend", str(crop), "-o", str(out), "-q", *extra]))
-                runs[name] = {"seconds": runs[name][0], "rss_mb": runs[name][1], **score(session, crop_pixels, out)}
+            timings: dict[str, list[tuple[float, float]]] = {name: [] for name in versions}
+            for repeat in range(args.repeat):
+                # Every other round in the reverse order (old new, new old, ...): a drift of the machine's speed
+                # within a texture's runs weighs on both versions alike.
+                for name, (src, extra) in list(versions.items())[:: 1 if repeat % 2 == 0 else -1]:
+                    out = args.out / f"{path.stem}_{name}.png"
+                    timings[name].append(timed(*deeptiling_cmd(src, ["extend", str(crop), "-o", str(out), "-q",
+                                                                     *extra])))
+            # The fastest of the repeats (the machine's noise only ever slows a run) and the highest peak RSS.
+            runs = {name: {"seconds": min(t for t, _ in ts), "rss_mb": max(r for _, r in ts),
+                           **score(session, crop_pixels, args.out / f"{path.stem}_{name}.png")}
+                    for name, ts in timings.items()}
             if args.peer:
                 out = args.out / f"{path.stem}_peer.png"
                 seconds, rss = peer_extend(crop, out, work)
@@ -205,6 +218,9 @@ def main() -> None:
     for name in list(versions)[1:]:
         print(f"\n{name} / old, medians: " + ", ".join(f"{c} {medians[name][c] / medians['old'][c]:.2f}"
                                                       for c in METRICS))
+        ratios = [new["seconds"] / old["seconds"] for new, old in zip(results[name], results["old"])]
+        print(f"{name} / old, seconds texture by texture: median {statistics.median(ratios):.2f} "
+              f"({min(ratios):.2f} to {max(ratios):.2f}), faster on {sum(r < 1 for r in ratios)} of {len(ratios)}")
     if grow_results:
         print()
         for row in grow_rows:
