@@ -14,7 +14,8 @@ import torch
 from torch import Tensor
 
 from . import plan, runner, store
-from .config import ANCHORS, FILL_TILE, ONE_WINDOW, ExtendSpec, FillSpec, GrowSpec, Options, TileableSpec, WangSpec
+from .config import (ANCHORS, FILL_TILE, ONE_WINDOW, ExtendSpec, FillSpec, GrowSpec, Options, Schedule, TileableSpec,
+                     WangSpec)
 from .encoder import Encoder
 from .errors import DeeptilingError, invalid
 from .events import Callback, TileFinished, TileStarted, ignore
@@ -192,10 +193,7 @@ class Session:
         grow's), gram 1.00x, lbp 0.96x; embark_2's worst border 2.88 -> 1.77, but embark_5's 2.82 -> 3.70
         (docs/benchmarks.md, "One window for a grow")."""
         alpha = self.options.alpha if self.options.alpha is not None else paper_alpha(extent)
-        stages = [(s, n) for s, n in zip(self.schedule.scales, self.schedule.iterations)
-                  if self._usable(s) and (guided is None or s <= guided)]
-        schedule = dataclasses.replace(self.schedule, scales=tuple(s for s, _ in stages),
-                                       iterations=tuple(n for _, n in stages))
+        schedule = self._stages(guided)
         if closed:
             schedule = dataclasses.replace(schedule, merged_histogram=True)
             if self.options.region_weight is None:
@@ -279,7 +277,7 @@ class Session:
         """Refuse, before any work, a canvas (or a tile's window) of `width` x `height` whose synthesis would
         not fit in the device's available memory; `advice` says what to pass instead. The need is that of the
         stage that holds the most activations: each stage's size, down to the deepest layer it matches."""
-        scales = [s for s in self.schedule.scales if self._usable(s)]  # the stages `synthesize` runs
+        scales = self._stages().scales
         deepest = [max(stage_layers(self.schedule, s, i > 0), key=self.encoder.names.index)
                    for i, s in enumerate(scales)]
         need = MEMORY_PER_VALUE * len(self.material.maps) * max(
@@ -288,6 +286,14 @@ class Session:
         if have is not None and need > have:
             raise DeeptilingError(f"memory: synthesizing a {width}x{height} canvas needs about {need / 1e9:.1f} GB "
                                   f"on {self.compute.device}, and {have / 1e9:.1f} GB is available; {advice}")
+
+    def _stages(self, guided: int | None = None) -> Schedule:
+        """The schedule's stages that `synthesize` runs: those the exemplar is large enough for, and with a
+        guide made down to `guided`, those from that scale on."""
+        stages = [(s, n) for s, n in zip(self.schedule.scales, self.schedule.iterations)
+                  if self._usable(s) and (guided is None or s <= guided)]
+        return dataclasses.replace(self.schedule, scales=tuple(s for s, _ in stages),
+                                   iterations=tuple(n for _, n in stages))
 
     def _usable(self, scale: int) -> bool:
         """Whether the exemplar still has statistics at every layer when downsampled by `scale`."""
