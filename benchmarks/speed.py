@@ -16,9 +16,9 @@ is the child's; with --repeat N each version runs N times per texture, every oth
 and the fastest run (and the highest peak RSS) is kept. The peer is Embark's `texture-synthesis` CLI, extending
 by `--inpaint` with the original as the example. Every output is then scored by this checkout's `evaluate`
 (gram, swd, lbp, the band seam), so all are measured the same way, and `bridge`: the mean step of the seam's
-first three pairs of columns over the exemplar's (`BRIDGE_PAIRS`). With --grow N, the first N textures are also grown to twice the size in both
-directions (3 tiles: right, below, and the corner with context on three sides); the cost per tile is the
-command's cost over 3.
+first three pairs of columns over the exemplar's (`BRIDGE_PAIRS`). With --grow N, the first N textures are
+also grown to twice the size in both directions (3 tiles: right, below, and the corner with context on three
+sides); the cost per tile is the command's cost over 3.
 """
 
 from __future__ import annotations
