@@ -15,8 +15,8 @@ For each shared texture (a centre crop of --size, alpha dropped), each version r
 is the child's; with --repeat N each version runs N times per texture, every other round in the reverse order,
 and the fastest run (and the highest peak RSS) is kept. The peer is Embark's `texture-synthesis` CLI, extending
 by `--inpaint` with the original as the example. Every output is then scored by this checkout's `evaluate`
-(gram, swd, lbp, the band seam), so all are measured the same way, and `bridge`: the mean step of the seam's
-first three pairs of columns over the exemplar's (`BRIDGE_PAIRS`). With --grow N, the first N textures are
+(gram, swd, lbp, `detail`, the band seam), so all are measured the same way, and `bridge`: the mean step of
+the seam's first three pairs of columns over the exemplar's (`BRIDGE_PAIRS`). With --grow N, the first N textures are
 also grown to twice the size in both directions (3 tiles: right, below, and the corner with context on three
 sides); the cost per tile is the command's cost over 3.
 """
@@ -38,7 +38,7 @@ from common import centre_crop, reference_seconds, table, textures, variant
 from extend import tile_profile
 
 REPO = Path(__file__).resolve().parents[1]
-METRICS = ("seconds", "cost", "rss_mb", "gram", "swd", "lbp", "seam", "at_seam", "bridge")
+METRICS = ("seconds", "cost", "rss_mb", "gram", "swd", "lbp", "detail", "seam", "at_seam", "bridge")
 # The pairs of columns the seam correction's 2 px bridge spans (`poisson.UNTRUSTED`): the pair at the seam and
 # the two after it. Their mean step over the exemplar's (`bridge`) shows a bridge smoother than the texture,
 # which the band seam, the worst pair beside the seam, cannot (docs/benchmarks.md, "The 2 px bridge").
@@ -101,7 +101,8 @@ def score(session, crop_pixels, out: Path) -> dict:
     texture = deeptiling.from_array(made)
     e = evaluate(session, texture, (0, 0, w, h), synthesized=synthesized)
     profile = tile_profile(texture.rgb(), e.seams[0], "right", deeptiling.from_array(crop_pixels).rgb())
-    return {"gram": e.gram, "swd": e.swd, "lbp": e.lbp, "seam": e.seam_mean, "at_seam": e.seams[0].at_seam,
+    return {"gram": e.gram, "swd": e.swd, "lbp": e.lbp, "detail": e.detail, "seam": e.seam_mean,
+            "at_seam": e.seams[0].at_seam,
             "bridge": statistics.mean(profile[k] for k in BRIDGE_PAIRS)}
 
 
@@ -112,7 +113,7 @@ def fmt(column: str, value: float) -> str:
         return f"{value:.0f}"
     if column in ("lbp",):
         return f"{value:.4f}"
-    if column in ("seam", "at_seam", "bridge"):
+    if column in ("detail", "seam", "at_seam", "bridge"):
         return f"{value:.2f}"
     return f"{value:.2e}"
 

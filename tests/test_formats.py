@@ -55,6 +55,21 @@ def test_planar_and_foreign_tiffs_are_read(tmp_path):
     assert load(tmp_path / "palette.tif").pixels.shape == (40, 36, 3)
 
 
+def test_signed_and_fp64_tiffs_are_read_or_refused_by_their_values(tmp_path):
+    # Pillow opens neither; they had been refused as "not an image deeptiling can read".
+    heights = RNG.integers(0, 3000, (40, 36)).astype(np.int32)
+    tifffile.imwrite(tmp_path / "int32.tif", heights)
+    back = load(tmp_path / "int32.tif").pixels
+    assert back.dtype == np.uint16 and np.array_equal(back[..., 0], heights)
+    tifffile.imwrite(tmp_path / "int16.tif", (heights - 1000).astype(np.int16))
+    with pytest.raises(DeeptilingError, match="16-bit integer values from -1000 to .* do not fit 16 bits"):
+        load(tmp_path / "int16.tif")
+    field = RNG.normal(size=(40, 36, 3))
+    tifffile.imwrite(tmp_path / "fp64.tif", field, photometric="rgb")
+    texture = load(tmp_path / "fp64.tif")
+    assert texture.pixels.dtype == np.float32 and np.allclose(texture.pixels, field, atol=1e-6)
+
+
 def test_exr_with_other_channels_is_refused_naming_them(tmp_path):
     import OpenEXR
 

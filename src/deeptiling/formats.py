@@ -219,13 +219,14 @@ def _from_pil(image: Image.Image) -> np.ndarray:
 
 def _read_tiff(path: Path, max_pixels: int | None) -> np.ndarray | None:
     """A TIFF's first image through tifffile, or None for the kinds Pillow converts better (palette, CMYK,
-    YCbCr, bilevel)."""
+    YCbCr, bilevel). Signed integers and fp64 come back as stored, for `texture.from_array` to take or refuse
+    by their values (Pillow opens neither, and its refusal read as "not an image")."""
     import tifffile
 
     with tifffile.TiffFile(path) as tif:
         page = tif.pages.first
         if page.photometric not in (tifffile.PHOTOMETRIC.MINISBLACK, tifffile.PHOTOMETRIC.RGB) or \
-                page.bitspersample not in (8, 16, 32) or page.sampleformat not in (1, 3):
+                page.bitspersample not in (8, 16, 32, 64) or page.sampleformat not in (1, 2, 3):
             return None
         _check_pixels(path, page.imagewidth, page.imagelength, max_pixels)
         pixels = page.asarray()
