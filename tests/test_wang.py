@@ -171,6 +171,16 @@ def test_wang_through_the_cli_writes_tiles_atlas_json_and_a_layout(tmp_path, cap
     assert evaluation["metrics"]["copy_tiles"] is not None and evaluation["metrics"]["copy_tiles"] < 0.1
 
 
+def test_a_layout_of_no_tiles_is_refused_before_any_tile_is_made(tmp_path, capsys):
+    save(stripes(64, 64), tmp_path / "wall.png")
+    argv = ["wang", str(tmp_path / "wall.png"), "-o", str(tmp_path / "tiles"), "--layout", "0x3",
+            "--weights", save_tiny_weights(tmp_path / "tiny.pth"), "--scales", "1", "--iterations", "2",
+            "--precision", "fp32", "--device", "cpu", "-q"]
+    assert main(argv) == 2  # it had made all 16 tiles, then failed in `assemble` as an internal error
+    assert "layout: got (0, 3), expected COLUMNSxROWS, positive integers" in capsys.readouterr().err
+    assert not (tmp_path / "tiles").exists()
+
+
 def test_a_material_makes_one_wang_set_with_a_folder_per_map(tmp_path, capsys):
     from conftest import material_maps
 

@@ -13,7 +13,7 @@ import numpy as np
 from tqdm import tqdm
 
 from . import formats, store, texture
-from .config import ExtendSpec, FillSpec, GrowSpec, MapSpec, Options, TileableSpec, WangSpec
+from .config import ExtendSpec, FillSpec, GrowSpec, MapSpec, Options, TileableSpec, WangSpec, check_pair
 from .errors import DeeptilingError, InvalidParameter, one_line
 from .events import Event, StageStarted, Step, TiledJobStarted, TileFinished, TileStarted
 from .material import Material, find_maps, load_map, load_material, to_convention
@@ -329,7 +329,9 @@ def _run_wang(args: argparse.Namespace) -> int:
     folder = Path(args.output) if args.output else _output_path(args, "wang").with_suffix("")
     tw, th = spec.tile or (material.width, material.height)
     n = spec.colors
-    columns, rows = args.layout or (4, 4)
+    # Checked before any tile is made: a layout of no tiles failed in `assemble`, after the whole set.
+    columns, rows = check_pair("layout", args.layout, "COLUMNSxROWS, positive integers") if args.layout \
+        else (4, 4)
     sources = [Path(str(args.input))] if args.input else [Path(m.name) for m in material.maps]
     suffix = [s.suffix if s.suffix else ".png" for s in sources]
     where = [folder] if len(material.maps) == 1 else [folder / Path(m.name).stem for m in material.maps]
@@ -489,7 +491,6 @@ def _check_report(args: argparse.Namespace) -> None:
 
 
 def _run_evaluate(args: argparse.Namespace) -> int:
-    from .config import check_pair
     from .evaluation import evaluate, evaluate_set
     from .metrics import find_exemplar, grid_seams
     from .session import Session
