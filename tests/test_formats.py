@@ -62,7 +62,7 @@ def test_signed_and_fp64_tiffs_are_read_or_refused_by_their_values(tmp_path):
     back = load(tmp_path / "int32.tif").pixels
     assert back.dtype == np.uint16 and np.array_equal(back[..., 0], heights)
     tifffile.imwrite(tmp_path / "int16.tif", (heights - 1000).astype(np.int16))
-    with pytest.raises(DeeptilingError, match="16-bit integer values from -1000 to .* do not fit 16 bits"):
+    with pytest.raises(DeeptilingError, match="signed 16-bit integer values from -1000 to .* do not fit 0..65535"):
         load(tmp_path / "int16.tif")
     field = RNG.normal(size=(40, 36, 3))
     tifffile.imwrite(tmp_path / "fp64.tif", field, photometric="rgb")

@@ -90,8 +90,9 @@ def from_array(array: np.ndarray) -> Texture:
         return Texture(np.ascontiguousarray(a))
     if np.issubdtype(a.dtype, np.integer) or a.dtype == np.bool_:
         if a.size and (a.min() < 0 or a.max() > 65535):
-            raise DeeptilingError(f"image: {a.dtype.itemsize * 8}-bit integer values from {a.min()} to {a.max()} do "
-                                  "not fit 16 bits; convert it to 16-bit or to a float TIFF")
+            kind = "signed " if a.dtype.kind == "i" else ""
+            raise DeeptilingError(f"image: {kind}{a.dtype.itemsize * 8}-bit integer values from {a.min()} to "
+                                  f"{a.max()} do not fit 0..65535; convert it to unsigned 16-bit or to a float TIFF")
         return Texture(np.ascontiguousarray(a.astype(np.uint16)))
     if np.issubdtype(a.dtype, np.floating):
         a = a if a.dtype == np.float16 else a.astype(np.float32)  # half (EXR) stays half
