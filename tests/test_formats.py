@@ -56,14 +56,14 @@ def test_planar_and_foreign_tiffs_are_read(tmp_path):
 
 
 def test_signed_and_fp64_tiffs_are_read_or_refused_by_their_values(tmp_path):
-    # Pillow opens neither; they had been refused as "not an image deeptiling can read".
-    heights = RNG.integers(0, 3000, (40, 36)).astype(np.int32)
-    tifffile.imwrite(tmp_path / "int32.tif", heights)
-    back = load(tmp_path / "int32.tif").pixels
-    assert back.dtype == np.uint16 and np.array_equal(back[..., 0], heights)
-    tifffile.imwrite(tmp_path / "int16.tif", (heights - 1000).astype(np.int16))
+    # Pillow opens neither signed colour nor fp64; they had been refused as "not an image deeptiling can read".
+    colour = RNG.integers(0, 3000, (40, 36, 3)).astype(np.int16)
+    tifffile.imwrite(tmp_path / "int16.tif", colour, photometric="rgb")
+    back = load(tmp_path / "int16.tif").pixels
+    assert back.dtype == np.uint16 and np.array_equal(back, colour)
+    tifffile.imwrite(tmp_path / "negative.tif", colour - 1000, photometric="rgb")
     with pytest.raises(DeeptilingError, match="signed 16-bit integer values from -1000 to .* do not fit 0..65535"):
-        load(tmp_path / "int16.tif")
+        load(tmp_path / "negative.tif")
     field = RNG.normal(size=(40, 36, 3))
     tifffile.imwrite(tmp_path / "fp64.tif", field, photometric="rgb")
     texture = load(tmp_path / "fp64.tif")

@@ -220,7 +220,7 @@ def _from_pil(image: Image.Image) -> np.ndarray:
 def _read_tiff(path: Path, max_pixels: int | None) -> np.ndarray | None:
     """A TIFF's first image through tifffile, or None for the kinds Pillow converts better (palette, CMYK,
     YCbCr, bilevel). Signed integers and fp64 come back as stored, for `texture.from_array` to take or refuse
-    by their values (Pillow opens neither, and its refusal read as "not an image")."""
+    by their values (Pillow opens neither signed colour nor fp64, and its refusal read as "not an image")."""
     import tifffile
 
     with tifffile.TiffFile(path) as tif:
