@@ -18,6 +18,8 @@ from deeptiling.encoder import Encoder, random_weights
 TINY = Options(scales=(1,), iterations=(5,), device="cpu", precision="fp32")
 # The same with a coarse stage, which a grow's guide needs (`GrowSpec.guide`).
 GUIDED = dataclasses.replace(TINY, scales=(2, 1), iterations=(2, 2))
+# The CLI's flags for the same kind of run, quiet (with a tiny encoder's --weights).
+QUICK_CLI = ["--scales", "1", "--iterations", "2", "--precision", "fp32", "--device", "cpu", "-q"]
 
 
 @pytest.fixture

@@ -10,13 +10,11 @@ import tifffile
 import torch
 from PIL import Image
 
-from conftest import save_tiny_weights, stripes
+from conftest import QUICK_CLI, save_tiny_weights, stripes
 from deeptiling import DeeptilingError, from_array, load
 from deeptiling.cli import main
 from deeptiling.encoder import random_weights
 from deeptiling.formats import _from_pil
-
-FAST = ["--scales", "1", "--iterations", "2", "--precision", "fp32", "--device", "cpu", "-q"]
 
 
 @pytest.fixture
@@ -105,7 +103,7 @@ def test_bad_input_is_one_line_and_leaves_nothing(folder, capsys, monkeypatch, a
     monkeypatch.chdir(folder)
     before = sorted(os.listdir(folder))
     weights = [] if "--weights" in argv else ["--weights", "tiny.pth"]
-    extra = FAST + weights if argv[0] != "evaluate" else weights
+    extra = QUICK_CLI + weights if argv[0] != "evaluate" else weights
     try:
         got = main(argv[:2] + extra + argv[2:])  # the case's own flags last, so that they win
     except SystemExit as e:  # argparse's own usage errors
@@ -124,7 +122,7 @@ def test_a_bug_is_one_line_naming_the_trace_file_and_debug_shows_it(folder, caps
         raise ZeroDivisionError("on purpose")
 
     monkeypatch.setattr("deeptiling.session.Session.extend", broken)
-    argv = ["extend", "wall.png", "-o", "o.png", "--weights", "tiny.pth", *FAST]
+    argv = ["extend", "wall.png", "-o", "o.png", "--weights", "tiny.pth", *QUICK_CLI]
     assert main(argv) == 1
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "internal error (ZeroDivisionError: on purpose)" in err
@@ -138,7 +136,7 @@ def test_a_bug_is_one_line_naming_the_trace_file_and_debug_shows_it(folder, caps
 def stopped_grow(folder, monkeypatch, output: str) -> list:
     """A grow of two tiles stopped after the first, its state kept; returns its arguments (without -o)."""
     monkeypatch.chdir(folder)
-    argv = ["grow", "wall.png", "--size", "144x48", "--tile", "48x48", "--weights", "tiny.pth", *FAST]
+    argv = ["grow", "wall.png", "--size", "144x48", "--tile", "48x48", "--weights", "tiny.pth", *QUICK_CLI]
     assert main(argv + ["-o", output, "--max-tiles", "1"]) == 0
     return argv
 
@@ -164,7 +162,8 @@ def test_the_same_job_under_another_output_name_is_refused(folder, capsys, monke
 
 def test_an_explicit_store_resumes_under_another_output(folder, capsys, monkeypatch):
     monkeypatch.chdir(folder)
-    argv = ["grow", "wall.png", "--size", "144x48", "--tile", "48x48", "--weights", "tiny.pth", *FAST, "--store", "job"]
+    argv = ["grow", "wall.png", "--size", "144x48", "--tile", "48x48", "--weights", "tiny.pth", *QUICK_CLI,
+            "--store", "job"]
     assert main(argv + ["-o", "first.png", "--max-tiles", "1"]) == 0
     assert (folder / "job" / "zarr.json").exists() and not (folder / "first.png.deeptiling").exists()
     assert main(argv + ["-o", "second.png"]) == 1  # without --resume the state is never overwritten
@@ -187,7 +186,7 @@ def test_outputs_respect_the_umask(folder, monkeypatch):
     monkeypatch.chdir(folder)
     old = os.umask(0o022)
     try:
-        assert main(["extend", "wall.png", "-o", "o.png", "--weights", "tiny.pth", *FAST]) == 0
+        assert main(["extend", "wall.png", "-o", "o.png", "--weights", "tiny.pth", *QUICK_CLI]) == 0
     finally:
         os.umask(old)
     assert (folder / "o.png").stat().st_mode & 0o777 == 0o644

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import GUIDED, TINY, stripes
+from conftest import GUIDED, QUICK_CLI, TINY, stripes
 from deeptiling import Cancelled, GrowSpec, Session, TileFinished
 from deeptiling.plan import dependencies, grid, grow_order
 from deeptiling.runner import TileJob, run_tiles
@@ -205,7 +205,7 @@ def test_the_cli_runs_on_local_workers_and_keeps_the_store_if_asked(tmp_path, ti
 
     Image.fromarray(stripes(32, 32)).save(tmp_path / "w.png")
     args = ["grow", str(tmp_path / "w.png"), "--size", "96x32", "--tile", "32x32", "--weights", tiny_weights,
-            "--scales", "1", "--iterations", "2", "--precision", "fp32", "--device", "cpu", "-q"]
+            *QUICK_CLI]
     assert main(args + ["-o", str(tmp_path / "a.png"), "--workers", "1"]) == 0
     assert main(args + ["-o", str(tmp_path / "b.png"), "--workers", "2", "--keep-store"]) == 0
     assert np.array_equal(load(tmp_path / "a.png").pixels, load(tmp_path / "b.png").pixels)

@@ -5,12 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from conftest import material_maps, save_tiny_weights
+from conftest import QUICK_CLI, material_maps, save_tiny_weights
 from deeptiling import load, save
 from deeptiling.cli import main
 from deeptiling.material import decode_normals
 
-FAST = ["--scales", "1", "--iterations", "2", "--precision", "fp32", "--device", "cpu", "-q"]
 NAMES = {"color": "Bricks_Color.png", "normal": "Bricks_NormalGL.png", "height": "Bricks_Height.png",
          "roughness": "Bricks_Roughness.png"}
 
@@ -26,7 +25,7 @@ def folder(tmp_path, monkeypatch):
 
 
 def run(*argv) -> int:
-    return main([*argv, *FAST, "--weights", "tiny.pth"])
+    return main([*argv, *QUICK_CLI, "--weights", "tiny.pth"])
 
 
 def unit_length_error(path, columns) -> float:

@@ -12,7 +12,7 @@ import pytest
 import torch
 from PIL import Image
 
-from conftest import GUIDED, TINY, imported_by_an_extend, record_schedules, stripes
+from conftest import GUIDED, QUICK_CLI, TINY, imported_by_an_extend, record_schedules, stripes
 from deeptiling import DeeptilingError, ExtendSpec, Session, from_array, load
 from deeptiling.cli import main
 from deeptiling.config import ANCHORS, FillSpec, GrowSpec, WangSpec
@@ -435,14 +435,11 @@ def test_grid_seams_name_every_shared_side():
     assert names == ["tile 0 bottom", "tile 1 right", "exemplar right", "exemplar bottom"]
 
 
-GROW = ["--scales", "1", "--iterations", "2", "--precision", "fp32", "--device", "cpu", "-q"]
-
-
 def test_grow_and_fill_cli(tmp_path, capsys, tiny_weights):
     Image.fromarray(stripes(32, 32)).save(tmp_path / "w.png")
     out = tmp_path / "big.tif"
     assert main(["grow", str(tmp_path / "w.png"), "--size", "96x64", "--anchor", "center", "-o", str(out),
-                 "--weights", tiny_weights, *GROW[:-1]]) == 0
+                 "--weights", tiny_weights, *QUICK_CLI[:-1]]) == 0
     assert f"wrote {out} (96x64, one window); " in capsys.readouterr().out
     assert load(out).pixels.shape == (64, 96, 3)
     assert not (tmp_path / "big.tif.deeptiling").exists()
@@ -451,7 +448,7 @@ def test_grow_and_fill_cli(tmp_path, capsys, tiny_weights):
     rgba[20:40, 20:40, 3] = 0
     Image.fromarray(rgba).save(tmp_path / "hole.png")
     assert main(["fill", str(tmp_path / "hole.png"), "-o", str(tmp_path / "f.png"), "--weights", tiny_weights,
-                 *GROW]) == 0
+                 *QUICK_CLI]) == 0
     filled = load(tmp_path / "f.png").pixels
     assert (filled[..., 3] == 255).all()
     known = rgba[..., 3] == 255
@@ -462,7 +459,7 @@ def test_grow_and_fill_cli(tmp_path, capsys, tiny_weights):
     Image.fromarray(mask).save(tmp_path / "m.png")
     Image.fromarray(stripes(64, 64)).save(tmp_path / "p.png")
     assert main(["fill", str(tmp_path / "p.png"), "--mask", str(tmp_path / "m.png"), "-o", str(tmp_path / "g.png"),
-                 "--weights", tiny_weights, *GROW]) == 0
+                 "--weights", tiny_weights, *QUICK_CLI]) == 0
     g = load(tmp_path / "g.png").pixels
     assert np.array_equal(g[mask == 0], stripes(64, 64)[mask == 0])
 
@@ -483,7 +480,7 @@ def test_grow_guide_cli_shows_the_guide_s_stage_before_the_tiles(tmp_path, capsy
 def test_fill_cli_errors(tmp_path, capsys, tiny_weights):
     Image.fromarray(stripes(64, 64)).save(tmp_path / "p.png")
     Image.fromarray(np.zeros((10, 10), np.uint8)).save(tmp_path / "m.png")
-    base = ["fill", str(tmp_path / "p.png"), "-o", str(tmp_path / "o.png"), "--weights", tiny_weights, *GROW]
+    base = ["fill", str(tmp_path / "p.png"), "-o", str(tmp_path / "o.png"), "--weights", tiny_weights, *QUICK_CLI]
     assert main(base) == 2
     assert "has no alpha channel; pass --mask" in capsys.readouterr().err
     assert main(base + ["--mask", str(tmp_path / "m.png")]) == 2

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import TINY, record_schedules, save_tiny_weights, stripes
+from conftest import QUICK_CLI, TINY, record_schedules, save_tiny_weights, stripes
 from deeptiling import DeeptilingError, Session, load, save
 from deeptiling.cli import main
 from deeptiling.config import WangSpec
@@ -149,8 +149,7 @@ def test_bad_wang_specs_are_refused():
 def test_wang_through_the_cli_writes_tiles_atlas_json_and_a_layout(tmp_path, capsys):
     save(stripes(64, 64), tmp_path / "wall.png")
     argv = ["wang", str(tmp_path / "wall.png"), "-o", str(tmp_path / "tiles"), "--layout", "3x2",
-            "--weights", save_tiny_weights(tmp_path / "tiny.pth"), "--scales", "1", "--iterations", "2",
-            "--precision", "fp32", "--device", "cpu", "-q", "--json"]
+            "--weights", save_tiny_weights(tmp_path / "tiny.pth"), *QUICK_CLI, "--json"]
     assert main(argv) == 0
     evaluation = json.loads(capsys.readouterr().out)
     folder = tmp_path / "tiles"
@@ -174,8 +173,7 @@ def test_wang_through_the_cli_writes_tiles_atlas_json_and_a_layout(tmp_path, cap
 def test_a_layout_of_no_tiles_is_refused_before_any_tile_is_made(tmp_path, capsys):
     save(stripes(64, 64), tmp_path / "wall.png")
     argv = ["wang", str(tmp_path / "wall.png"), "-o", str(tmp_path / "tiles"), "--layout", "0x3",
-            "--weights", save_tiny_weights(tmp_path / "tiny.pth"), "--scales", "1", "--iterations", "2",
-            "--precision", "fp32", "--device", "cpu", "-q"]
+            "--weights", save_tiny_weights(tmp_path / "tiny.pth"), *QUICK_CLI]
     assert main(argv) == 2  # it had made all 16 tiles, then failed in `assemble` as an internal error
     assert "layout: got (0, 3), expected COLUMNSxROWS, positive integers" in capsys.readouterr().err
     assert not (tmp_path / "tiles").exists()
@@ -189,8 +187,7 @@ def test_a_material_makes_one_wang_set_with_a_folder_per_map(tmp_path, capsys):
     save(maps["color"], tmp_path / "m" / "rock_Color.png")
     save(maps["height"], tmp_path / "m" / "rock_Height.png")
     argv = ["wang", "--material", str(tmp_path / "m"), "-o", str(tmp_path / "tiles"),
-            "--weights", save_tiny_weights(tmp_path / "tiny.pth"), "--scales", "1", "--iterations", "2",
-            "--precision", "fp32", "--device", "cpu", "-q"]
+            "--weights", save_tiny_weights(tmp_path / "tiny.pth"), *QUICK_CLI]
     assert main(argv) == 0
     colour, height = tmp_path / "tiles" / "rock_Color", tmp_path / "tiles" / "rock_Height"
     assert load(colour / "tile_0000.png").pixels.shape == (64, 64, 3)
