@@ -14,7 +14,11 @@ with an even K, top-left keeps it on the N px grid), with each version's default
 (a channel at 0 or 255: the coloured fringes) are counted near the tile borders and elsewhere. A last table
 gives each grow's step profile across the borders: the mean difference of neighbouring columns (rows) at each
 offset from every inner border, over the grow's median step, from 4 px before it to 8 px after it, wider than
-the band `evaluate` scores (3 either side), so that a cut moved a few pixels into a tile shows. The cost per
+the band `evaluate` scores (3 either side), so that a cut moved a few pixels into a tile shows. The canvas's
+outer edges are scored too: the share of pixels of the outer EDGE px (and of the rest) whiter than 200 in every
+channel, and of novel colours, whose 16-level colour cell no exemplar pixel falls in (the streaks of small
+exemplars); and gram and swd are also taken over the new pixels at least INSIDE px from the canvas edges alone
+("inside"), which edge streaks cannot make up for. The cost per
 tile is the command's seconds over K^2 - 1 tiles, in units of one reference evaluation (benchmarks/common.py)
 measured in the same run. Ends with each code's medians over the textures and its worst border.
 """
@@ -33,6 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from common import reference_seconds, textures, variant
+from deeptiling.config import ANCHORS
+from deeptiling.evaluation import evaluate
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -67,8 +73,9 @@ def main() -> None:
     unit = reference_seconds()
     print(f"unit: one reference evaluation = {unit:.3f} s\n")
     print("| texture | code | cost per tile | seam (mean) | seam median | seam worst | at the seam pair (median) "
-          "| clipped, near borders | clipped, elsewhere |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| clipped, near borders | clipped, elsewhere | white, edge / inside | novel, edge / inside "
+          "| gram, inside | swd, inside |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     n, k = args.size, args.grid
     tiles = k * k - 1
     paths = textures(args.textures) if args.all else args.texture or [args.textures / "embark_2.jpg"]
@@ -82,6 +89,7 @@ def main() -> None:
         exemplar = args.out / f"{label}{n}.png"
         crop = image[top: top + n, left: left + n]
         deeptiling.save(np.ascontiguousarray(crop if crop.ndim == 2 else crop[..., :3]), exemplar)
+        session = deeptiling.Session(deeptiling.load(exemplar), deeptiling.Options(device="cpu"))
         for name, (src, flags) in versions.items():
             out = args.out / f"{label}_{name}.png"
             env = {**os.environ, "PYTHONPATH": str(src)}
@@ -99,20 +107,34 @@ def main() -> None:
             near = np.zeros(grown.shape[:2], bool)
             for line in range(n, k * n, n):  # the tile borders, 4 px either side
                 near[:, line - 4: line + 4] = near[line - 4: line + 4] = True
-            results[name].append({"cost": seconds / tiles / unit, **{key: m[key] for key in ("seam", "seam_worst",
-                                                                                       "gram", "swd", "lbp")}})
+            edge = np.ones(grown.shape[:2], bool)
+            edge[EDGE:-EDGE, EDGE:-EDGE] = False
+            white, novel = (grown[..., :3] > 200).all(axis=2), novel_colours(grown, crop)
+            inner = np.ones(grown.shape[:2], bool)
+            inner[:INSIDE] = inner[-INSIDE:] = inner[:, :INSIDE] = inner[:, -INSIDE:] = False
+            x, y = round((k * n - n) * ANCHORS[args.anchor][0]), round((k * n - n) * ANCHORS[args.anchor][1])
+            inner[y: y + n, x: x + n] = False
+            inside = evaluate(session, deeptiling.load(out), synthesized=inner)
+            results[name].append({"cost": seconds / tiles / unit, "white": white[edge].mean(),
+                                  "novel": novel[edge].mean(), "gram_inside": inside.gram, "swd_inside": inside.swd,
+                                  **{key: m[key] for key in ("seam", "seam_worst", "gram", "swd", "lbp")}})
             print(f"| {label} | {name} | {seconds / tiles / unit:.1f} | {m['seam']:.2f} | {m['seam_median']:.2f} | "
-                  f"{m['seam_worst']:.2f} | {at:.2f} | {clipped(grown, near):.4f} | {clipped(grown, ~near):.4f} |",
+                  f"{m['seam_worst']:.2f} | {at:.2f} | {clipped(grown, near):.4f} | {clipped(grown, ~near):.4f} | "
+                  f"{white[edge].mean():.4f} / {white[~edge].mean():.4f} | "
+                  f"{novel[edge].mean():.4f} / {novel[~edge].mean():.4f} | {inside.gram:.2e} | {inside.swd:.2e} |",
                   flush=True)
             profiles.append(f"| {label} | {name} | " + " | ".join(f"{v:.2f}" for v in profile(grown, n)) + " |")
         pixels = deeptiling.load(exemplar).pixels
-        print(f"| {label} | exemplar | | | | | | | {clipped(pixels, np.ones(pixels.shape[:2], bool)):.4f} |")
+        print(f"| {label} | exemplar | | | | | | | {clipped(pixels, np.ones(pixels.shape[:2], bool)):.4f} | "
+              f"{(pixels[..., :3] > 200).all(axis=2).mean():.4f} | | | |")
     print("\n| code | textures | cost per tile | seam (mean), median | seam worst, median | worst border | gram | swd "
-          "| lbp |\n|---|---|---|---|---|---|---|---|---|")
+          "| lbp | white, edge | novel, edge | gram, inside | swd, inside |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, rows in results.items():
         med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
         print(f"| {name} | {len(rows)} | {med['cost']:.1f} | {med['seam']:.2f} | {med['seam_worst']:.2f} | "
-              f"{max(r['seam_worst'] for r in rows):.2f} | {med['gram']:.2e} | {med['swd']:.2e} | {med['lbp']:.4f} |")
+              f"{max(r['seam_worst'] for r in rows):.2f} | {med['gram']:.2e} | {med['swd']:.2e} | {med['lbp']:.4f} | "
+              f"{med['white']:.4f} | {med['novel']:.4f} | {med['gram_inside']:.2e} | {med['swd_inside']:.2e} |")
     offsets = range(-PROFILE_BEFORE, PROFILE_AFTER + 1)
     print("\nStep profile across the inner borders (offset 0: the pair at the border; over the median step)\n")
     print("| texture | code | " + " | ".join(f"{d:+d}" for d in offsets) + " |\n|---|---|" + "---|" * len(offsets))
@@ -120,6 +142,18 @@ def main() -> None:
 
 
 PROFILE_BEFORE, PROFILE_AFTER = 4, 8
+EDGE = 6  # the canvas's outer pixels scored for streaks
+INSIDE = 16  # and those left out of the "inside" gram and swd
+
+
+def novel_colours(pixels, exemplar) -> np.ndarray:
+    """Where `pixels`' colour falls in a cell of the 16 x 16 x 16 RGB grid that none of `exemplar`'s does."""
+    def cells(a):
+        a = a.reshape(*a.shape[:2], -1)
+        a = a[..., :3] if a.shape[2] >= 3 else np.repeat(a[..., :1], 3, axis=2)
+        q = (a.astype(np.int64) * 16) // (65536 if a.dtype == np.uint16 else 256)
+        return (q[..., 0] * 16 + q[..., 1]) * 16 + q[..., 2]
+    return ~np.isin(cells(pixels), np.unique(cells(exemplar)))
 
 
 def profile(pixels, n: int) -> np.ndarray:

@@ -41,6 +41,8 @@ def test_overrides():
     ({"seed": 1.5}, "seed: got 1.5, expected a non-negative integer"),
     ({"seam_correction": "off"}, "seam_correction: got 'off', expected true or false"),
     ({"fine_depth": "pool5"}, "fine_depth: got 'pool5', expected one of relu1_1, pool1, pool2, pool3, pool4"),
+    ({"edge_margin": -16}, "edge_margin: got -16, expected a whole number >= 0"),
+    ({"edge_margin": 1.5}, "edge_margin: got 1.5, expected a whole number >= 0"),
 ])
 def test_bad_options_name_the_parameter(kwargs, message):
     with pytest.raises(InvalidParameter, match=re.escape(message)):
@@ -53,6 +55,7 @@ def test_bad_options_name_the_parameter(kwargs, message):
     ({"region_weight": -1.0}, "region_weight: got -1.0, expected a number >= 0"),
     ({"dither_weight": -0.5}, "dither_weight: got -0.5, expected a number >= 0"),
     ({"fine_depth": "conv1_1"}, "fine_depth: got 'conv1_1', expected one of relu1_1, pool1, pool2, pool3, pool4"),
+    ({"edge_margin": True}, "edge_margin: got True, expected a whole number >= 0"),
 ])
 def test_bad_schedules_name_the_parameter(kwargs, message):
     with pytest.raises(InvalidParameter, match=re.escape(message)):

@@ -104,7 +104,7 @@ def test_a_merged_histogram_pulls_the_new_pixels_to_the_colours_the_known_ones_l
 
     def pull(objective: Objective) -> float:  # the new pixels' mean step down the term's gradient, times their count
         free = values.clone().requires_grad_(True)
-        directions, target, _, fixed = objective.histogram
+        directions, target, _, fixed, _ = objective.histogram
         histogram_loss(free, directions, target, fixed).backward()
         return float(-free.grad.mean() * free.shape[1])
     assert pull(merged) > 0.1  # towards white, the exemplar's half that the known pixels lack
@@ -143,6 +143,26 @@ def test_the_objective_adds_the_weighted_histogram_loss_of_the_new_pixels(encode
     twice = dataclasses.replace(term, weight=2.0)
     doubled = Objective(layout, session.targets(1), session.encoder, session.compute, histogram=twice)
     assert float(doubled(values) - without(values)) == pytest.approx(2 * expected, rel=1e-4)
+
+
+def test_a_margin_s_pixels_are_left_out_of_the_histogram_term(encoder):
+    # The tile of an extend right, with an 8 px margin: the term is that of the tile's own 48 x 48 pixels, as
+    # without the margin, whatever the margin's pixels hold.
+    session = Session(stripes(), dataclasses.replace(TINY, shift_weight=0.0), encoder=encoder)
+    layout = extend_layout(session.exemplar, ExtendSpec("right")).layout
+    layout = dataclasses.replace(layout, canvas=torch.where(layout.known, layout.canvas, torch.rand(3, 48, 96)))
+    wide = layout.with_margin(8)
+    assert wide.margin == 8 and int(wide.synth.sum()) == 56 * 64 and wide.at_scale(2).margin == 4
+    term = session._histogram(1, 1.0)
+    objective = Objective(wide, session.targets(1), session.encoder, session.compute, histogram=term)
+    directions, target, _, _, output = objective.histogram  # `output`: the free variable's tile columns
+    assert target.shape == (8, 48 * 48) and len(output) == 48 * 48
+    values = objective.values(wide.canvas)
+    assert torch.equal(values[:, output], Objective(layout, session.targets(1), session.encoder,
+                                                    session.compute).values(layout.canvas))
+    expected = float(((directions @ values[:, output]).sort(1).values - term.sorted).pow(2).mean())
+    without = Objective(wide, session.targets(1), session.encoder, session.compute)
+    assert float(objective(values) - without(values)) == pytest.approx(expected, rel=1e-4)
 
 
 def test_a_fill_s_histogram_is_that_of_the_known_pixels(encoder):

@@ -6,6 +6,7 @@ import torch
 from deeptiling.config import ExtendSpec
 from deeptiling.errors import InvalidParameter
 from deeptiling.layouts import extend_layout
+from deeptiling.synthesis import Layout
 
 ORIGINAL = torch.rand(3, 40, 60)  # h = 40, w = 60
 
@@ -63,3 +64,29 @@ def test_one_factor_serves_both_axes():
 def test_bad_specs_are_rejected_with_the_parameter_named(kwargs, message):
     with pytest.raises(InvalidParameter, match=re.escape(message)):
         ExtendSpec(**kwargs)
+
+
+def test_a_margin_goes_on_synthesizing_the_edge_s_new_pixels_and_nothing_else():
+    # A 4 x 6 canvas: known on the left half, new pixels on the right half (its top-right cell left out).
+    known = torch.zeros(4, 6, dtype=torch.bool)
+    known[:, :3] = True
+    synth = ~known
+    synth[0, 5] = False
+    canvas = torch.arange(24.0).view(1, 4, 6).expand(3, 4, 6)
+    wide = Layout(canvas, known, synth).with_margin(2)
+    assert wide.size == (8, 10)
+    assert torch.equal(wide.known[2:6, 2:8], known) and wide.known.sum() == known.sum()
+    assert torch.equal(wide.synth[2:6, 2:8], synth)
+    # Beyond the right edge, each row goes on as its edge pixel is; above and below, each column does.
+    assert wide.synth[3:6, 8:].all() and not wide.synth[2, 8:].any()
+    assert wide.synth[:2, 5:7].all() and not wide.synth[:2, :5].any() and not wide.synth[:2, 7:].any()
+    assert wide.synth[6:, 5:].all() and not wide.synth[6:, :5].any()
+    assert torch.equal(wide.canvas[:, 2:6, 2:8], canvas) and torch.equal(wide.canvas[:, 0, 0], canvas[:, 0, 0])
+
+
+def test_a_layout_is_at_the_edge_where_its_new_pixels_touch_it():
+    synth = torch.zeros(6, 6, dtype=torch.bool)
+    synth[2:4, 2:4] = True
+    assert not Layout(torch.zeros(3, 6, 6), ~synth, synth).at_edge
+    synth[2:4, 5] = True
+    assert Layout(torch.zeros(3, 6, 6), ~synth, synth).at_edge

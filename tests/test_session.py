@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 import torch
 
+import deeptiling.session
 from conftest import TINY, stripes
-from deeptiling import Cancelled, DeeptilingError, ExtendSpec, GrowSpec, Session, StageStarted, Step
+from deeptiling import Cancelled, DeeptilingError, ExtendSpec, GrowSpec, Session, StageStarted, Step, from_array
 from deeptiling.config import PAPER_LAYERS, Options, Schedule
 from deeptiling.session import MEMORY_PER_VALUE
 from deeptiling.synthesis import LAYER_WEIGHTS, Objective, _optimize, stage_layers
@@ -263,3 +264,38 @@ def test_a_callback_raising_cancelled_stops_the_job(texture, encoder):
     with pytest.raises(Cancelled):
         session.extend(ExtendSpec("right"), cancel_at_third_step)
     assert len(steps) == 3
+
+
+def margins(monkeypatch) -> list[tuple[int, tuple[int, int]]]:
+    """Records (margin, canvas size) of every layout `Session.synthesize` optimizes."""
+    seen = []
+    real = deeptiling.session.synthesize
+    monkeypatch.setattr("deeptiling.session.synthesize",
+                        lambda layout, *a: seen.append((layout.margin, layout.size)) or real(layout, *a))
+    return seen
+
+
+def test_with_an_edge_margin_the_new_pixels_go_on_beyond_the_canvas_edges_and_are_cut_off(texture, encoder,
+                                                                                          monkeypatch):
+    # Extended right, the canvas, 96 x 48, is synthesized 16 px further on every side; the margin is cut off,
+    # the original comes back bit-exact, the stages report the output's sizes, and the memory check counts it.
+    seen, events = margins(monkeypatch), []
+    result = session(texture, encoder, edge_margin=16).extend(ExtendSpec("right"), events.append)
+    assert seen == [(16, (48 + 32, 96 + 32))]
+    assert result.pixels.shape == (48, 96, 3) and result.rgb.shape == (3, 48, 96)
+    assert np.array_equal(result.pixels[:, :48], texture)
+    assert [e.size for e in events if isinstance(e, StageStarted)] == [(48, 96)]
+    need = MEMORY_PER_VALUE * encoder.activations(48 + 32, 96 + 32, "pool4")
+    monkeypatch.setattr("deeptiling.session.available_memory", lambda device: need - 1)
+    with pytest.raises(DeeptilingError, match=r"memory: synthesizing a 96x48 canvas"):
+        session(texture, encoder, edge_margin=16).extend(ExtendSpec("right"))
+
+
+def test_no_margin_by_default_on_a_torus_or_where_no_new_pixel_meets_the_edge(encoder, monkeypatch):
+    seen = margins(monkeypatch)
+    session(stripes(), encoder).extend(ExtendSpec("down"))
+    session(stripes(), encoder, edge_margin=16).tileable()
+    missing = np.zeros((48, 48), bool)
+    missing[16:32, 16:32] = True
+    session(stripes(), encoder, edge_margin=16).fill(from_array(stripes()), missing)
+    assert seen == [(0, (96, 48)), (0, (48, 48)), (0, (48, 48))]

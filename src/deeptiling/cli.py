@@ -65,8 +65,8 @@ def _dimensions(name: str):
     return parse
 
 
-_TYPES = {"str": str, "str | None": str, "int": int, "float": float, "float | None": float, "bool": bool, "bool | None": bool,
-          "tuple[int, ...] | None": "ints", "tuple[float, float]": "floats",
+_TYPES = {"str": str, "str | None": str, "int": int, "int | None": int, "float": float, "float | None": float,
+          "bool": bool, "bool | None": bool, "tuple[int, ...] | None": "ints", "tuple[float, float]": "floats",
           "tuple[int, int]": "dimensions", "tuple[int, int] | None": "dimensions"}
 
 

@@ -43,6 +43,11 @@ def _check_bool(name: str, value: object) -> None:
         raise invalid(name, value, "true or false")
 
 
+def _check_count(name: str, value: object) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise invalid(name, value, "a whole number >= 0")
+
+
 def option(default, help: str, choices: tuple[str, ...] | None = None, metavar: str | None = None,
            none: str | None = None):
     """A dataclass field whose help text (the field's documentation) and choices the CLI reuses; `none`: the
@@ -73,6 +78,8 @@ class Schedule:
     shift_weight: float = option(10.0, "weight of the shifted Gram matrices for a regular exemplar, times how "
                                        "regular it is (0: the paper's)")
     seam_correction: bool = option(True, "remove the cut at each seam in the gradient domain")
+    edge_margin: int = option(0, "pixels synthesized beyond the canvas's outer edges where new pixels meet them, "
+                                 "and cut off (0: none, the paper's)")
     period_init: bool = option(True, "init auto: start a regular exemplar's new pixels from its own content one "
                                      "period on (off: the paper's seam init)")
 
@@ -85,6 +92,7 @@ class Schedule:
         _check_non_negative("histogram_weight", self.histogram_weight)
         _check_non_negative("dither_weight", self.dither_weight)
         _check_non_negative("shift_weight", self.shift_weight)
+        _check_count("edge_margin", self.edge_margin)
         if not self.scales or any(not isinstance(s, int) or s < 1 for s in self.scales):
             raise invalid("scales", self.scales, "positive integers, e.g. 4,2,1")
         if list(self.scales) != sorted(self.scales, reverse=True):
@@ -159,6 +167,12 @@ class Options:
                 "exemplar's own content one period on, along the lattice its autocorrelation peaks at); auto: "
                 "period for regular exemplars (as --shift-weight auto judges them) with fast and draft, except in "
                 "tileable bands and Wang interiors; else seam", INITS)
+    edge_margin: int | None = option(
+        None, "pixels synthesized beyond the output's outer edges where new pixels meet them, then cut off: a "
+              "canvas edge then is not an edge of the texture. 16 took the bright streaks off the edges of 128 px "
+              "exemplars' grows, and gave their insides statistics closer to the exemplar's, but the whole "
+              "output's gram against the exemplar rose (docs/benchmarks.md, \"A margin beyond the canvas "
+              "edges\"); default: the preset's, 0", metavar="PX")
     alpha: float | None = option(None, "seam init attenuation per pixel; default -50 ln(0.5)/c (the paper)")
     seed: int = option(0, "random seed; a seed repeats a run exactly on the same machine")
     device: str = option("auto", "auto picks cuda, then mps, then cpu", DEVICES)
@@ -195,7 +209,8 @@ class Options:
         if len(iterations) == 1:
             iterations = iterations * len(scales)
         overrides = {name: getattr(self, name) for name in ("learning_rate", "region_weight", "histogram_weight",
-                                                            "dither_weight", "seam_correction", "fine_depth")
+                                                            "dither_weight", "seam_correction", "fine_depth",
+                                                            "edge_margin")
                      if getattr(self, name) is not None}
         return replace(base, scales=tuple(scales), iterations=tuple(iterations), **overrides)
 

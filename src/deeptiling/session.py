@@ -179,7 +179,18 @@ class Session:
         (`grow_tile`), whose histogram weight is WHOLE_HISTOGRAM times the preset's unless --histogram-weight
         sets it. `finest` > 1: a grow's guide, the stages down to that scale alone, upsampled; `guided`: the
         canvas holds a guide made down to that scale, and the stages from that scale on start from it; the
-        first synthesizes only the new pixels near the known ones (`synthesis.GUIDE_BAND`; `grow`).
+        first synthesizes only the new pixels near the known ones (`synthesis.GUIDE_BAND`; `grow`). With
+        `Schedule.edge_margin`, new pixels at the canvas's outer edge go on into a margin that is cut off
+        (`Layout.with_margin`), except on a torus and in guided windows (the guide stops at the edge).
+
+        Departure, measured (opt-in): the new pixels along a 128 px exemplar's canvas edges came out streaked
+        (embark_1 grown to 384 px: 4.5% of the outer 6 px near-white against 0.5% inside and 0.7% in the crop).
+        The Gram matrices are matched over the whole canvas, and its edge drew the highlights that the inside
+        then lacked: the grow's gram over the new pixels 16 px or more from the edges was 17x that over all of
+        them. A 16 px margin took the streaks off (1.6%) and brought the inside closer (median over eleven
+        textures: gram 0.60x, swd 0.94x, lbp 0.83x), but the whole output's gram rose 9.8x, its swd 1.7x, and
+        on embark_3 and embark_5 the inside's gram 2.5x (docs/benchmarks.md, "A margin beyond the canvas
+        edges").
 
         Departure, measured: in such layouts the region term makes the new pixels beside the known ones an
         outlier line (a Wang interior of embark_1: neighbouring-column steps of 11.2 two pixels inside the
@@ -202,8 +213,10 @@ class Session:
             schedule = dataclasses.replace(schedule, region_fade=REGION_FADE, window_target=not closed)
         if whole and self.options.histogram_weight is None:
             schedule = dataclasses.replace(schedule, histogram_weight=WHOLE_HISTOGRAM * schedule.histogram_weight)
+        margin = schedule.edge_margin if layout.at_edge and not layout.wrap and guided is None else 0
         try:
-            rgb = synthesize(layout, self.targets, self.encoder, self.compute, schedule, self.options, alpha,
+            rgb = synthesize(layout.with_margin(margin) if margin else layout, self.targets, self.encoder,
+                             self.compute, schedule, self.options, alpha,
                              callback, self.options.seed if seed is None else seed, self._spectrum,
                              self._shift if self.shift_weight > 0 else None,
                              (lambda scale: self._histogram(scale, schedule.histogram_weight))
@@ -217,6 +230,8 @@ class Session:
             raise DeeptilingError(
                 f"memory: out of memory synthesizing a {width}x{height} canvas on {self.compute.describe()}; "
                 "use grow for large outputs (it works tile by tile) or pass a smaller --tile") from None
+        if margin:  # cut off (`Layout.margin`)
+            rgb = rgb[:, margin: rgb.shape[1] - margin, margin: rgb.shape[2] - margin]
         return self.material.constrain(rgb, layout.synth)
 
     def _shift(self, scale: int) -> ShiftTerm:
@@ -251,11 +266,11 @@ class Session:
         return DitherTerm(float(dither_energy(exemplar, blocks)), self.schedule.dither_weight)
 
     def _spectrum(self, stage: Layout, scale: int) -> SpectrumTerm | None:
-        """The spectrum term of a stage whose new pixels fill a box no larger than the exemplar at that scale:
-        that box and those of its size shifted half its size towards known pixels (straddling a seam), where
-        they lie wholly in valid pixels; the target is the exemplar's centre of that size. None where the weight
-        is 0 or there is no such box."""
-        box = synthesized_box(stage.synth) if self.spectrum_weight > 0 and not stage.wrap else None
+        """The spectrum term of a stage whose new pixels (its margin's left out) fill a box no larger than the
+        exemplar at that scale: that box and those of its size shifted half its size towards known pixels
+        (straddling a seam), where they lie wholly in valid pixels; the target is the exemplar's centre of that
+        size. None where the weight is 0 or there is no such box."""
+        box = synthesized_box(stage.synth & stage.inside) if self.spectrum_weight > 0 and not stage.wrap else None
         if box is None:
             return None
         y0, y1, x0, x1 = box
@@ -278,10 +293,12 @@ class Session:
         not fit in the device's available memory; `advice` says what to pass instead. The need is that of the
         stage that holds the most activations: each stage's size, down to the deepest layer it matches."""
         scales = self._stages().scales
+        pad = 2 * self.schedule.edge_margin  # the canvas with its margin, if any
         deepest = [max(stage_layers(self.schedule, s, i > 0), key=self.encoder.names.index)
                    for i, s in enumerate(scales)]
         need = MEMORY_PER_VALUE * len(self.material.maps) * max(
-            self.encoder.activations(height // s, width // s, layer) for s, layer in zip(scales, deepest))
+            self.encoder.activations((height + pad) // s, (width + pad) // s, layer)
+            for s, layer in zip(scales, deepest))
         have = available_memory(self.compute.device)
         if have is not None and need > have:
             raise DeeptilingError(f"memory: synthesizing a {width}x{height} canvas needs about {need / 1e9:.1f} GB "

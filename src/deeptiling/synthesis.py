@@ -65,6 +65,9 @@ class Layout:
     synth: Tensor  # (H, W) bool: pixels to synthesize, disjoint from `known`
     # The canvas is a torus: its right edge touches its left, its bottom its top (tileable textures).
     wrap: bool = False
+    # Pixels along every side that lie beyond the output (`with_margin`): synthesized and scored by the Gram
+    # terms, cut off afterwards, and left out of the histogram term, which is the output's.
+    margin: int = 0
 
     @property
     def valid(self) -> Tensor:
@@ -82,14 +85,41 @@ class Layout:
         size = (self.size[0] // scale, self.size[1] // scale)
         known = covered(self.known, size)
         valid = covered(self.valid, size)
-        return Layout(downsample(self.canvas, size), known, valid & ~known, self.wrap)
+        return Layout(downsample(self.canvas, size), known, valid & ~known, self.wrap, self.margin // scale)
+
+    @property
+    def at_edge(self) -> bool:
+        """Whether synthesized pixels touch the canvas's outer edge."""
+        return bool(self.synth[[0, -1]].any() or self.synth[:, [0, -1]].any())
+
+    def with_margin(self, margin: int) -> "Layout":
+        """This layout inside `margin` more pixels on every side (`Layout.margin`): synthesized where they
+        continue synthesized pixels of the edge (its mask replicated outward), else neither known nor
+        synthesized (mirrored, as the encoder's padding would), with the edge's values until the init."""
+        pad = (margin,) * 4
+        canvas = F.pad(self.canvas[None], pad, mode="replicate")[0]
+        synth = F.pad(self.synth.float()[None, None], pad, mode="replicate")[0, 0] > 0.5
+        return Layout(canvas, F.pad(self.known.float(), pad) > 0.5, synth, self.wrap, self.margin + margin)
+
+    @property
+    def output_size(self) -> tuple[int, int]:
+        """(height, width) of the output: the canvas without its margin."""
+        return self.size[0] - 2 * self.margin, self.size[1] - 2 * self.margin
+
+    @property
+    def inside(self) -> Tensor:
+        """(H, W) bool: the pixels of the output, those within the margin."""
+        inside = torch.zeros(self.size, dtype=torch.bool)
+        m = self.margin
+        inside[m: self.size[0] - m, m: self.size[1] - m] = True
+        return inside
 
     def near_known(self, reach: int) -> "Layout":
         """This layout with only its new pixels within `reach` pixels (a square) of known ones synthesized;
         the other new pixels are held as known. The reach does not cross a torus's edges (guided windows,
         its one use, never wrap)."""
         band = reached(self.known, reach, 1) & self.synth
-        return Layout(self.canvas, self.known | (self.synth & ~band), band, self.wrap)
+        return Layout(self.canvas, self.known | (self.synth & ~band), band, self.wrap, self.margin)
 
 
 @dataclass(frozen=True)
@@ -312,14 +342,21 @@ class Objective:
         # whole exemplar's histogram, the band was made to hold the discs' share of purple and orange without
         # room for a disc, and dithered it into rainbow speckle (docs/benchmarks.md, "The tileable band's
         # histogram").
+        #
+        # Departure (small exemplars' margin, `Layout.margin`): the histogram is the output's new pixels', the
+        # margin left out. Over all of them, the margin drew the exemplar's share of highlights and the output
+        # lost them (embark_1 grown from 128 to 256 px: the new pixels' red spread 31 against the exemplar's
+        # 40; their gram 18x, swd 10x an un-margined grow's), as the un-margined grow's canvas edges had.
         self.histogram = None
         if histogram is not None and histogram.weight > 0 and len(self.index):
             directions = histogram.directions
             fixed = directions @ layout.canvas[:, layout.known] if merged_histogram else None
-            count = len(self.index) + (0 if fixed is None else fixed.shape[1])
+            output = layout.inside.flatten()[layout.synth.flatten()].nonzero()[:, 0] if layout.margin else None
+            count = (len(self.index) if output is None else len(output)) + (0 if fixed is None else fixed.shape[1])
             target = quantiles(histogram.sorted, count)  # the exemplar's, at the scored pixels' count
             self.histogram = (directions.to(device), target.to(device), histogram.weight,
-                              None if fixed is None else fixed.to(device))
+                              None if fixed is None else fixed.to(device),
+                              None if output is None else output.to(device))
         # Departure (the coloured speckle): where the Gram optimization blends two colours it dithers them, pixel
         # by pixel, at every scale (a red cloud against pink smoke came out a red-cyan checkerboard at the
         # coarsest stage, kept as rainbow speckle). A 2x2 average pooling does not see such a checkerboard, and
@@ -387,8 +424,9 @@ class Objective:
                      for by0, by1, bx0, bx1 in self.spectrum.boxes]
             loss = loss + self.spectrum.weight * torch.stack(terms).mean()
         if self.histogram is not None:
-            directions, target, weight, fixed = self.histogram
-            loss = loss + weight * histogram_loss(free.clamp(0, 1), directions, target, fixed)
+            directions, target, weight, fixed, output = self.histogram
+            scored = free if output is None else free[:, output]
+            loss = loss + weight * histogram_loss(scored.clamp(0, 1), directions, target, fixed)
         if self.dither is not None:
             term, blocks = self.dither
             loss = loss + term.weight * dither_loss(dither_energy(image, blocks), term.reference)
@@ -465,7 +503,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         # Pixels outside the valid region are never scored, but the convolutions beside it see them: they start
         # from the init (or the coarser stage's result), never black, and the objective mirrors the valid
         # pixels into them at every evaluation.
-        stage = Layout(torch.where(stage.valid, stage.canvas, free.cpu()), stage.known, stage.synth, layout.wrap)
+        stage = dataclasses.replace(stage, canvas=torch.where(stage.valid, stage.canvas, free.cpu()))
         # Departure (guided tiles, measured): the guide's own stage runs again, but only within GUIDE_BAND coarse
         # pixels of the known neighbours, the rest of the guide held. From the finer stages alone the guide's
         # stones did not move far enough to meet the neighbours' as their finer stages had left them: a cut 4-6
@@ -473,7 +511,7 @@ def synthesize(layout: Layout, targets_at, encoder: Encoder, compute: Compute, s
         # went, but the tile placed its own structure again (embark_2's clouds cut straight at the tile grid;
         # docs/benchmarks.md, "A guided tile reruns").
         optimized = stage.near_known(GUIDE_BAND) if guided and index == 0 else stage
-        callback(StageStarted(index, len(stages), scale, stage.size, iterations))
+        callback(StageStarted(index, len(stages), scale, stage.output_size, iterations))
         objective = Objective(optimized, targets_at(scale), encoder, compute, schedule.region_weight,
                               None if spectrum_at is None else spectrum_at(stage, scale), schedule.region_fade,
                               None if shift_at is None or index or guided else shift_at(scale),  # see SHIFT_LAYERS
