@@ -37,7 +37,6 @@ from pathlib import Path
 import numpy as np
 
 from common import reference_seconds, textures, variant
-from deeptiling.config import ANCHORS
 from deeptiling.evaluation import evaluate
 
 REPO = Path(__file__).resolve().parents[1]
@@ -103,18 +102,17 @@ def main() -> None:
             e = json.loads(scored.stdout)
             at = statistics.median(s["at_seam"] for s in e["seams"])
             m = e["metrics"]
-            grown = deeptiling.load(out).pixels
+            result = deeptiling.load(out)
+            grown = result.pixels
             near = np.zeros(grown.shape[:2], bool)
             for line in range(n, k * n, n):  # the tile borders, 4 px either side
                 near[:, line - 4: line + 4] = near[line - 4: line + 4] = True
-            edge = np.ones(grown.shape[:2], bool)
-            edge[EDGE:-EDGE, EDGE:-EDGE] = False
+            edge = ~away_from_edges(grown.shape[:2], EDGE)
             white, novel = (grown[..., :3] > 200).all(axis=2), novel_colours(grown, crop)
-            inner = np.ones(grown.shape[:2], bool)
-            inner[:INSIDE] = inner[-INSIDE:] = inner[:, :INSIDE] = inner[:, -INSIDE:] = False
-            x, y = round((k * n - n) * ANCHORS[args.anchor][0]), round((k * n - n) * ANCHORS[args.anchor][1])
-            inner[y: y + n, x: x + n] = False
-            inside = evaluate(session, deeptiling.load(out), synthesized=inner)
+            inner = away_from_edges(grown.shape[:2], INSIDE)
+            x, y, w, h = e["exemplar_box"]
+            inner[y: y + h, x: x + w] = False
+            inside = evaluate(session, result, synthesized=inner)
             results[name].append({"cost": seconds / tiles / unit, "white": white[edge].mean(),
                                   "novel": novel[edge].mean(), "gram_inside": inside.gram, "swd_inside": inside.swd,
                                   **{key: m[key] for key in ("seam", "seam_worst", "gram", "swd", "lbp")}})
@@ -144,6 +142,13 @@ def main() -> None:
 PROFILE_BEFORE, PROFILE_AFTER = 4, 8
 EDGE = 6  # the canvas's outer pixels scored for streaks
 INSIDE = 16  # and those left out of the "inside" gram and swd
+
+
+def away_from_edges(shape: tuple[int, int], px: int) -> np.ndarray:
+    """(H, W) bool: the pixels at least `px` from every edge."""
+    mask = np.zeros(shape, bool)
+    mask[px: shape[0] - px, px: shape[1] - px] = True
+    return mask
 
 
 def novel_colours(pixels, exemplar) -> np.ndarray:

@@ -13,7 +13,7 @@ class StageStarted:
     stage: int  # 0-based
     stages: int
     scale: int  # downsampling factor; 1 is full resolution
-    size: tuple[int, int]  # (height, width) of the window at this scale (a small exemplar's margin left out)
+    size: tuple[int, int]  # (height, width) of the window at this scale (its edge margin left out)
     iterations: int
 
 

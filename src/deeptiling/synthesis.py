@@ -343,7 +343,7 @@ class Objective:
         # room for a disc, and dithered it into rainbow speckle (docs/benchmarks.md, "The tileable band's
         # histogram").
         #
-        # Departure (small exemplars' margin, `Layout.margin`): the histogram is the output's new pixels', the
+        # Departure (the edge margin, `Layout.margin`, opt-in): the histogram is the output's new pixels', the
         # margin left out. Over all of them, the margin drew the exemplar's share of highlights and the output
         # lost them (embark_1 grown from 128 to 256 px: the new pixels' red spread 31 against the exemplar's
         # 40; their gram 18x, swd 10x an un-margined grow's), as the un-margined grow's canvas edges had.
