@@ -20,7 +20,9 @@ channel, and of novel colours, whose 16-level colour cell no exemplar pixel fall
 exemplars); and gram and swd are also taken over the new pixels at least INSIDE px from the canvas edges alone
 ("inside"), which edge streaks cannot make up for. The cost per
 tile is the command's seconds over K^2 - 1 tiles, in units of one reference evaluation (benchmarks/common.py)
-measured in the same run. Ends with each code's medians over the textures and its worst border.
+measured in the same run. Where a texture's photo is large enough, a `photo` row scores the photo itself
+around the exemplar, cut where the grow is, at the same borders: what a true continuation scores there. Ends
+with each code's medians over the textures and its worst border, and the photos'.
 """
 
 from __future__ import annotations
@@ -80,6 +82,7 @@ def main() -> None:
     paths = textures(args.textures) if args.all else args.texture or [args.textures / "embark_2.jpg"]
     results: dict[str, list[dict]] = {name: [] for name in versions}
     profiles: list[str] = []
+    photos: list[dict] = []
     gravel = [] if args.no_gravel else [("gravel", skimage.data.gravel())]
     for label, image in gravel + [(p.stem, deeptiling.load(p).pixels) for p in paths]:
         if min(image.shape[:2]) < n:
@@ -96,10 +99,7 @@ def main() -> None:
             subprocess.run([sys.executable, "-m", "deeptiling.cli", "grow", str(exemplar), "--size", f"{k * n}x{k * n}",
                             "--anchor", args.anchor, "-o", str(out), "-q", *flags], env=env, check=True)
             seconds = time.perf_counter() - start
-            scored = subprocess.run([sys.executable, "-m", "deeptiling.cli", "evaluate", str(out), "--exemplar",
-                                     str(exemplar), "--tile", f"{n}x{n}", "--json"], capture_output=True, text=True,
-                                    env={**os.environ, "PYTHONPATH": str(REPO / "src")}, check=True)
-            e = json.loads(scored.stdout)
+            e = tile_scores(out, exemplar, n)
             at = statistics.median(s["at_seam"] for s in e["seams"])
             m = e["metrics"]
             result = deeptiling.load(out)
@@ -122,6 +122,17 @@ def main() -> None:
                   f"{novel[edge].mean():.4f} / {novel[~edge].mean():.4f} | {inside.gram:.2e} | {inside.swd:.2e} |",
                   flush=True)
             profiles.append(f"| {label} | {name} | " + " | ".join(f"{v:.2f}" for v in profile(grown, n)) + " |")
+        x, y = e["exemplar_box"][:2]
+        if top >= y and left >= x and top - y + k * n <= image.shape[0] and left - x + k * n <= image.shape[1]:
+            # The photo itself around the exemplar, cut where the grow is: what a true continuation scores at
+            # the same borders (docs/benchmarks.md, "The photos at a grow's tile borders").
+            own = image[top - y: top - y + k * n, left - x: left - x + k * n]
+            out = args.out / f"{label}_photo.png"
+            deeptiling.save(np.ascontiguousarray(own if own.ndim == 2 else own[..., :3]), out)
+            m = tile_scores(out, exemplar, n)["metrics"]
+            photos.append(m)
+            print(f"| {label} | photo | | {m['seam']:.2f} | {m['seam_median']:.2f} | {m['seam_worst']:.2f} | "
+                  "| | | | | | |")
         pixels = deeptiling.load(exemplar).pixels
         print(f"| {label} | exemplar | | | | | | | {clipped(pixels, np.ones(pixels.shape[:2], bool)):.4f} | "
               f"{(pixels[..., :3] > 200).all(axis=2).mean():.4f} | | | |")
@@ -133,6 +144,11 @@ def main() -> None:
         print(f"| {name} | {len(rows)} | {med['cost']:.1f} | {med['seam']:.2f} | {med['seam_worst']:.2f} | "
               f"{max(r['seam_worst'] for r in rows):.2f} | {med['gram']:.2e} | {med['swd']:.2e} | {med['lbp']:.4f} | "
               f"{med['white']:.4f} | {med['novel']:.4f} | {med['gram_inside']:.2e} | {med['swd_inside']:.2e} |")
+    if photos:
+        print(f"\nThe photos themselves ({len(photos)} textures large enough): seam (mean), median "
+              f"{statistics.median(m['seam'] for m in photos):.2f}; seam worst, median "
+              f"{statistics.median(m['seam_worst'] for m in photos):.2f}; worst border "
+              f"{max(m['seam_worst'] for m in photos):.2f}")
     offsets = range(-PROFILE_BEFORE, PROFILE_AFTER + 1)
     print("\nStep profile across the inner borders (offset 0: the pair at the border; over the median step)\n")
     print("| texture | code | " + " | ".join(f"{d:+d}" for d in offsets) + " |\n|---|---|" + "---|" * len(offsets))
@@ -142,6 +158,14 @@ def main() -> None:
 PROFILE_BEFORE, PROFILE_AFTER = 4, 8
 EDGE = 6  # the canvas's outer pixels scored for streaks
 INSIDE = 16  # and those left out of the "inside" gram and swd
+
+
+def tile_scores(image: Path, exemplar: Path, n: int) -> dict:
+    """`deeptiling evaluate IMAGE --exemplar EXEMPLAR --tile NxN --json` by this checkout: every tile border."""
+    scored = subprocess.run([sys.executable, "-m", "deeptiling.cli", "evaluate", str(image), "--exemplar",
+                             str(exemplar), "--tile", f"{n}x{n}", "--json"], capture_output=True, text=True,
+                            env={**os.environ, "PYTHONPATH": str(REPO / "src")}, check=True)
+    return json.loads(scored.stdout)
 
 
 def away_from_edges(shape: tuple[int, int], px: int) -> np.ndarray:
