@@ -5,7 +5,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from deeptiling.encoder import Encoder, random_weights
+from deeptiling.encoder import Encoder, _positive, random_weights
 
 LAYERS = ("relu1_1", "pool1", "pool2", "pool3", "pool4")
 
@@ -74,3 +74,11 @@ def test_without_autograd_the_layers_keep_nothing():
     image = torch.rand(1, 3, 32, 32, dtype=torch.float64, requires_grad=True)
     with torch.no_grad():
         assert saved_by(lambda: encoder(image, LAYERS)) == []
+
+
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16, torch.float32, torch.float64])
+def test_which_relu_outputs_are_positive_is_read_from_their_bits_as_a_comparison_would(dtype):
+    values = torch.relu(torch.randn(4096, generator=torch.Generator().manual_seed(0))).to(dtype)
+    values[:4] = torch.tensor([0.0, -0.0, float("inf"), torch.finfo(dtype).tiny], dtype=dtype)
+    assert _positive(values)[:4].tolist() == [False, False, True, True]  # -0 reads as a negative integer
+    assert torch.equal(_positive(values), values > 0)

@@ -209,7 +209,7 @@ class _ReLU(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x: Tensor) -> Tensor:
         out = F.relu(x)
-        ctx.save_for_backward((out > 0).view(torch.uint8))
+        ctx.save_for_backward(_positive(out).view(torch.uint8))
         return out
 
     @staticmethod
@@ -219,6 +219,18 @@ class _ReLU(torch.autograd.Function):
         # had made a bf16 evaluation 18-27% slower than autograd's own ReLU (docs/benchmarks.md).
         (positive,) = ctx.saved_tensors
         return grad * positive
+
+
+# A float's bits read as the signed integer of its width: positive exactly where the float is positive (the
+# sign bit is the integer's), for the values a ReLU gives (>= 0, or -0, which reads as negative).
+_SAME_WIDTH = {2: torch.int16, 4: torch.int32, 8: torch.int64}
+
+
+def _positive(out: Tensor) -> Tensor:
+    """Which of the ReLU outputs `out` are positive, as `out > 0` (a NaN aside), compared as integers: PyTorch's
+    bf16 comparison runs unvectorized on the CPU, 1.8 ms at 64 x 256 x 320 against 0.8 ms as int16 (an
+    extend's 4% of evaluation time in its comparisons, docs/benchmarks.md)."""
+    return out.view(_SAME_WIDTH[out.element_size()]) > 0
 
 
 class _AvgPool(torch.autograd.Function):
