@@ -182,3 +182,31 @@ def test_the_period_init_on_an_exemplar_without_a_period_is_one_line_and_exit_2(
     assert code == 2
     assert "init: got 'period', expected an exemplar that repeats along two directions" in err
     assert err.count("\n") == 1 and not out.exists()
+
+
+def rgba_with_hole(tmp_path, hole: bool):
+    """The stripes with an alpha channel: a 16 x 12 transparent hole of black (192 of 2304 pixels), or none."""
+    pixels = np.dstack([stripes(48, 48), np.full((48, 48), 255, np.uint8)])
+    if hole:
+        pixels[10:22, 20:36] = 0
+    path = tmp_path / ("holed.png" if hole else "opaque.png")
+    Image.fromarray(pixels, "RGBA").save(path)
+    return path
+
+
+@pytest.mark.parametrize("command, flags", [("extend", []), ("tileable", []), ("grow", ["--size", "64x56"])])
+def test_an_exemplar_with_transparent_pixels_is_said_in_one_warning_before_any_work(capsys, tiny_weights, tmp_path,
+                                                                                    command, flags):
+    holed = rgba_with_hole(tmp_path, hole=True)
+    code, _, err = run(capsys, command, holed, *flags, "-o", tmp_path / "o.png", "--weights", tiny_weights, *FAST)
+    assert code == 0, err
+    assert err == (f"deeptiling: warning: holed.png: 8.3% of its pixels are transparent or partly so; {command} learns "
+                   "from the colours under them as if they were opaque, and makes every new pixel opaque (to fill "
+                   "them first: deeptiling fill)\n")
+    # Said before any work: a run that fails at loading the weights has said it already.
+    code, _, err = run(capsys, command, holed, *flags, "-o", tmp_path / "p.png", "--weights", tmp_path / "none.pt",
+                       *FAST)
+    assert code == 1 and err.startswith("deeptiling: warning: holed.png: 8.3%") and err.count("\n") == 2
+    opaque = rgba_with_hole(tmp_path, hole=False)
+    code, _, err = run(capsys, command, opaque, *flags, "-o", tmp_path / "q.png", "--weights", tiny_weights, *FAST)
+    assert code == 0 and err == ""

@@ -278,6 +278,7 @@ def _run_extend(args: argparse.Namespace) -> int:
     material, outs = _inputs(args, spec.direction)
     width, height, alpha = extended_size(spec, material.height, material.width)
     _check_outputs(args, material, outs, width, height, extra_alpha=alpha)
+    _warn_transparent(material, "extend")
     session = Session(material, options)
     with Progress(args.quiet) as progress:
         result = session.extend(spec, progress)
@@ -301,6 +302,7 @@ def _run_tileable(args: argparse.Namespace) -> int:
     material, outs = _inputs(args, "tileable")
     width, height = spec.size or (material.width, material.height)
     _check_outputs(args, material, outs, width, height)
+    _warn_transparent(material, "tileable")
     session = Session(material, options)
     with Progress(args.quiet) as progress:
         result = session.tileable(spec, progress)
@@ -341,6 +343,7 @@ def _run_wang(args: argparse.Namespace) -> int:
     _check_outputs(args, material, [place / f"atlas{ext}" for place, ext in zip(where, suffix)],
                    max(n * n * tw, columns * tw), max(n * n * th, rows * th),
                    new_folders=1 if len(material.maps) == 1 else 2)
+    _warn_transparent(material, "wang")
     session = Session(material, options)
     where_kept = args.store = args.store or folder / ".deeptiling"
     with Progress(args.quiet) as progress:
@@ -482,6 +485,18 @@ def _check_outputs(args: argparse.Namespace, material: Material, outs: list[Path
         print(f"deeptiling: warning: {lost}", file=sys.stderr)
 
 
+def _warn_transparent(material: Material, command: str) -> None:
+    """An exemplar that is not opaque everywhere, said in one line a map before any work: synthesis learns
+    from the colours under its transparent pixels as if they were opaque (a hole's black, say), and every new
+    pixel is opaque. Fill takes transparent pixels as missing instead."""
+    for m in material.maps:
+        share = m.texture.transparent_share()
+        if share > 0:
+            print(f"deeptiling: warning: {m.name or m.kind}: {share:.1%} of its pixels are transparent or partly "
+                  f"so; {command} learns from the colours under them as if they were opaque, and makes every new "
+                  "pixel opaque (to fill them first: deeptiling fill)", file=sys.stderr)
+
+
 def _check_report(args: argparse.Namespace) -> None:
     """The --report picture's path, checked before any work starts."""
     if args.report:
@@ -618,6 +633,7 @@ def _run_grow(args: argparse.Namespace) -> int:
     options = build_options(Options, args)
     material, outs = _inputs(args, "grown")
     _check_outputs(args, material, outs, *spec.size)
+    _warn_transparent(material, "grow")
     session = Session(material, options)
     location = _store_location(args, outs[0])
     with Progress(args.quiet) as progress, _cluster(args) as client:

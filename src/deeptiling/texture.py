@@ -78,6 +78,10 @@ class Texture:
         """The alpha value that means fully opaque."""
         return self._scale()[1]
 
+    def transparent_share(self) -> float:
+        """The share of pixels that are not fully opaque: 0 without an alpha channel."""
+        return float((self.alpha() < self.opaque).mean()) if self.has_alpha else 0.0
+
 
 def from_array(array: np.ndarray) -> Texture:
     """A texture from an (H, W) or (H, W, C) array of uint8, uint16, float, or integers that fit 16 bits."""
