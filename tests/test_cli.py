@@ -210,3 +210,15 @@ def test_an_exemplar_with_transparent_pixels_is_said_in_one_warning_before_any_w
     opaque = rgba_with_hole(tmp_path, hole=False)
     code, _, err = run(capsys, command, opaque, *flags, "-o", tmp_path / "q.png", "--weights", tiny_weights, *FAST)
     assert code == 0 and err == ""
+
+
+def test_a_fill_s_exemplar_with_transparent_pixels_is_warned_of_too(capsys, wall, tiny_weights, tmp_path):
+    mask = np.zeros((48, 48), np.uint8)
+    mask[16:32, 16:32] = 255
+    Image.fromarray(mask).save(tmp_path / "mask.png")
+    code, _, err = run(capsys, "fill", wall, "--mask", tmp_path / "mask.png", "--exemplar",
+                       rgba_with_hole(tmp_path, hole=True), "-o", tmp_path / "o.png", "--weights", tiny_weights,
+                       *FAST)
+    assert code == 0, err
+    assert err.startswith("deeptiling: warning: holed.png: 8.3% of its pixels are transparent or partly so; fill "
+                          "learns from the colours under them") and err.count("\n") == 1

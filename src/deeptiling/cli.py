@@ -16,7 +16,7 @@ from . import formats, store, texture
 from .config import ExtendSpec, FillSpec, GrowSpec, MapSpec, Options, TileableSpec, WangSpec, check_pair
 from .errors import DeeptilingError, InvalidParameter, one_line
 from .events import Event, StageStarted, Step, TiledJobStarted, TileFinished, TileStarted
-from .material import Material, find_maps, load_map, load_material, to_convention
+from .material import Map, Material, find_maps, load_map, load_material, to_convention
 from .server.config import ServeSpec
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -278,7 +278,7 @@ def _run_extend(args: argparse.Namespace) -> int:
     material, outs = _inputs(args, spec.direction)
     width, height, alpha = extended_size(spec, material.height, material.width)
     _check_outputs(args, material, outs, width, height, extra_alpha=alpha)
-    _warn_transparent(material, "extend")
+    _warn_transparent(material.maps, "extend")
     session = Session(material, options)
     with Progress(args.quiet) as progress:
         result = session.extend(spec, progress)
@@ -302,7 +302,7 @@ def _run_tileable(args: argparse.Namespace) -> int:
     material, outs = _inputs(args, "tileable")
     width, height = spec.size or (material.width, material.height)
     _check_outputs(args, material, outs, width, height)
-    _warn_transparent(material, "tileable")
+    _warn_transparent(material.maps, "tileable")
     session = Session(material, options)
     with Progress(args.quiet) as progress:
         result = session.tileable(spec, progress)
@@ -343,7 +343,7 @@ def _run_wang(args: argparse.Namespace) -> int:
     _check_outputs(args, material, [place / f"atlas{ext}" for place, ext in zip(where, suffix)],
                    max(n * n * tw, columns * tw), max(n * n * th, rows * th),
                    new_folders=1 if len(material.maps) == 1 else 2)
-    _warn_transparent(material, "wang")
+    _warn_transparent(material.maps, "wang")
     session = Session(material, options)
     where_kept = args.store = args.store or folder / ".deeptiling"
     with Progress(args.quiet) as progress:
@@ -485,11 +485,11 @@ def _check_outputs(args: argparse.Namespace, material: Material, outs: list[Path
         print(f"deeptiling: warning: {lost}", file=sys.stderr)
 
 
-def _warn_transparent(material: Material, command: str) -> None:
+def _warn_transparent(maps: tuple[Map, ...], command: str) -> None:
     """An exemplar that is not opaque everywhere, said in one line a map before any work: synthesis learns
     from the colours under its transparent pixels as if they were opaque (a hole's black, say), and every new
-    pixel is opaque. Fill takes transparent pixels as missing instead."""
-    for m in material.maps:
+    pixel is opaque. Fill takes an image's own transparent pixels as missing instead."""
+    for m in maps:
         share = m.texture.transparent_share()
         if share > 0:
             print(f"deeptiling: warning: {m.name or m.kind}: {share:.1%} of its pixels are transparent or partly "
@@ -633,7 +633,7 @@ def _run_grow(args: argparse.Namespace) -> int:
     options = build_options(Options, args)
     material, outs = _inputs(args, "grown")
     _check_outputs(args, material, outs, *spec.size)
-    _warn_transparent(material, "grow")
+    _warn_transparent(material.maps, "grow")
     session = Session(material, options)
     location = _store_location(args, outs[0])
     with Progress(args.quiet) as progress, _cluster(args) as client:
@@ -652,7 +652,9 @@ def _run_fill(args: argparse.Namespace) -> int:
         raise InvalidParameter("exemplar: --exemplar takes one image; a material is filled from its own known pixels")
     missing = _missing(args, image, spec)
     if args.exemplar:
-        session = Session(load_map(args.exemplar, build_options(MapSpec, args), args.max_pixels), options)
+        exemplar = load_map(args.exemplar, build_options(MapSpec, args), args.max_pixels)
+        _warn_transparent((exemplar,), "fill")
+        session = Session(exemplar, options)
     else:
         session = Session(image, options, known=~missing)
     location = _store_location(args, outs[0])
