@@ -228,8 +228,8 @@ _SAME_WIDTH = {2: torch.int16, 4: torch.int32, 8: torch.int64}
 
 def _positive(out: Tensor) -> Tensor:
     """Which of the ReLU outputs `out` are positive, as `out > 0` (a NaN aside), compared as integers: PyTorch's
-    bf16 comparison runs unvectorized on the CPU, 1.8 ms at 64 x 256 x 320 against 0.8 ms as int16 (an
-    extend's 4% of evaluation time in its comparisons, docs/benchmarks.md)."""
+    bf16 comparison runs unvectorized on the CPU, 1.8 ms at 64 x 256 x 320 against 0.8 ms as int16: 3.5% of
+    an extend's time, then 1.8% (docs/benchmarks.md, "The ReLU masks compared as integers")."""
     return out.view(_SAME_WIDTH[out.element_size()]) > 0
 
 
