@@ -126,13 +126,17 @@ def test_sixteen_bit_rgba_extends_bit_exact_through_the_cli(tmp_path, capsys):
     out = load(tmp_path / "out.png").pixels
     assert out.dtype == np.uint16 and out.shape == (48, 96, 4)
     assert np.array_equal(out[:, :48], original)
-    assert capsys.readouterr().err == ""
+    # Nothing is lost on the way; the random alpha is said once, as it is not opaque (`_warn_transparent`).
+    transparent = ("deeptiling: warning: in.png: 100.0% of its pixels are transparent or partly so; extend learns "
+                   "from the colours under them as if they were opaque, and makes every new pixel opaque (to fill "
+                   "them first: deeptiling fill)")
+    assert capsys.readouterr().err.splitlines() == [transparent]
 
     # Into a format that cannot hold it: one warning line before the work, and the result written anyway.
     assert main(["extend", str(tmp_path / "in.png"), "-o", str(tmp_path / "out.jpg"), *fast]) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["deeptiling: warning: output: .jpg cannot hold this image: 16-bit values become 8-bit "
-                   "integers and the alpha channel is dropped; write .png or .tif to keep everything"]
+                   "integers and the alpha channel is dropped; write .png or .tif to keep everything", transparent]
     assert load(tmp_path / "out.jpg").pixels.shape == (48, 96, 3)
 
 
