@@ -486,15 +486,12 @@ def _check_outputs(args: argparse.Namespace, material: Material, outs: list[Path
 
 
 def _warn_transparent(maps: tuple[Map, ...], command: str) -> None:
-    """An exemplar that is not opaque everywhere, said in one line a map before any work: synthesis learns
-    from the colours under its transparent pixels as if they were opaque (a hole's black, say), and every new
-    pixel is opaque. Fill takes an image's own transparent pixels as missing instead."""
+    """Each exemplar map that is not opaque everywhere, said in one line before any work
+    (`texture.transparency_warning`)."""
     for m in maps:
-        share = m.texture.transparent_share()
-        if share > 0:
-            print(f"deeptiling: warning: {m.name or m.kind}: {share:.1%} of its pixels are transparent or partly "
-                  f"so; {command} learns from the colours under them as if they were opaque, and makes every new "
-                  "pixel opaque (to fill them first: deeptiling fill)", file=sys.stderr)
+        said = texture.transparency_warning(m.texture, m.name or m.kind, command)
+        if said:
+            print(f"deeptiling: warning: {said}", file=sys.stderr)
 
 
 def _check_report(args: argparse.Namespace) -> None:

@@ -83,6 +83,19 @@ class Texture:
         return float((self.alpha() < self.opaque).mean()) if self.has_alpha else 0.0
 
 
+def transparency_warning(texture: Texture, name: str, command: str) -> str | None:
+    """What `command` does with an exemplar `texture` (called `name`) that is not opaque everywhere, in one
+    sentence, or None where it is: synthesis learns from the colours under its transparent pixels as if they
+    were opaque (a hole's black, say), and every new pixel is opaque. Fill takes an image's own transparent
+    pixels as missing instead."""
+    share = texture.transparent_share()
+    if share == 0:
+        return None
+    return (f"{name}: {share:.1%} of its pixels are transparent or partly so; {command} learns from the colours "
+            "under them as if they were opaque, and makes every new pixel opaque (to fill them first: deeptiling "
+            "fill)")
+
+
 def from_array(array: np.ndarray) -> Texture:
     """A texture from an (H, W) or (H, W, C) array of uint8, uint16, float, or integers that fit 16 bits."""
     a = np.asarray(array)
