@@ -7,7 +7,8 @@ random valid 8 x 8 layout (seed 0) scored with `evaluate` at each of its 112 joi
 everywhere; mean and worst over the joins; goal 1.3 and 2.0), `copy_tiles` between the interiors of the set's 16 tiles,
 measured on the atlas (goal near 0; a layout repeats its tiles by design), the share of pairs of the layout's
 49 inner junctions whose 2B x 2B blocks are the same pixels (a corner block repeated: 1 where every junction
-holds one), and gram, swd and lbp of the layout over those of an extend tile of the same crop (goal <= 1.5).
+holds one), the interiors' steps beside their boundary and at their centre (`interior_steps`: the band the join
+score does not see), and gram, swd and lbp of the layout over those of an extend tile of the same crop (goal <= 1.5).
 The layouts are written to --out for looking at. Run with PYTHONPATH=<worktree>/src to measure another
 checkout's library with this script.
 """
@@ -49,8 +50,8 @@ def main() -> None:
     print(f"reference evaluation: {unit:.3f} s\n")
     encoder = Encoder(load_weights("normalized"))
     only = set(filter(None, args.only.split(",")))
-    rows, summary = [], {k: [] for k in ("seam mean", "seam worst", "copy_tiles", "junctions alike", "gram", "swd",
-                                         "lbp", "cost")}
+    rows, summary = [], {k: [] for k in ("seam mean", "seam worst", "copy_tiles", "junctions alike", "interior band",
+                                         "interior centre", "gram", "swd", "lbp", "cost")}
     for path in textures(args.folder):
         if only and path.stem not in only:
             continue
@@ -74,17 +75,47 @@ def main() -> None:
         extended = session.extend(ExtendSpec("right"))
         e = evaluate(session, deeptiling.from_array(extended.pixels), extended.original,
                      synthesized=extended.synthesized)
+        profile = interior_steps(session.material.rgb_of(image).numpy(), side, b, session.exemplar.cpu().numpy())
         values = {"seam mean": w.seam_mean, "seam worst": w.seam_worst, "copy_tiles": copies,
-                  "junctions alike": junctions_alike(image, side, b),
+                  "junctions alike": junctions_alike(image, side, b), "interior band": profile[BAND].mean(),
+                  "interior centre": profile[max(BAND.stop, len(profile) - CENTRE):].mean(),
                   "gram": w.gram / e.gram, "swd": w.swd / e.swd, "lbp": w.lbp / e.lbp, "cost": seconds / unit}
         for k, v in values.items():
             summary[k].append(v)
         rows.append([path.stem] + [f"{v:.2f}" if k != "cost" else f"{v:.0f}" for k, v in values.items()])
-    table(["texture", "seam mean", "seam worst", "copy between tiles", "junctions alike", "gram / extend's",
+    table(["texture", "seam mean", "seam worst", "copy between tiles", "junctions alike", "interior band",
+           "interior centre", "gram / extend's",
            "swd / extend's", "lbp / extend's", "cost of the set"], rows)
     print()
     table(["measure", "median", "worst"],
           [[k, f"{statistics.median(v):.2f}", f"{max(v):.2f}"] for k, v in summary.items()])
+
+
+# The pairs inside a tile's interior (`interior_steps`' d) where a rough band was found in the thirty-third
+# session: 3 to 10 pixels in, on six of ten textures.
+BAND = slice(3, 11)
+# The last pairs before the interior's centre line that `interior_steps`' centre value averages (those after
+# BAND where the tiles are small).
+CENTRE = 8
+
+
+def interior_steps(rgb: np.ndarray, side: int, border: int, exemplar: np.ndarray) -> np.ndarray:
+    """(side // 2 - border,) the mean step between neighbouring pixels, across each tile interior's boundary (d = 0:
+    the pair of its last border pixel and first interior pixel) and d pixels inside it: over every tile of a layout `rgb` (3, H, W) and its four sides
+    (the middle half of each, away from the corners), over the exemplar's (3, h, w) mean step."""
+    across = np.abs(np.diff(rgb[:3], axis=2)).mean(0)  # pair (x - 1, x) at index x - 1
+    down = np.abs(np.diff(rgb[:3], axis=1)).mean(0)
+    base = (np.abs(np.diff(exemplar[:3], axis=2)).mean() + np.abs(np.diff(exemplar[:3], axis=1)).mean()) / 2
+    lo, hi, depth = side // 4, side - side // 4, side // 2 - border
+    steps = np.zeros(depth)
+    for y in range(0, rgb.shape[1], side):
+        for x in range(0, rgb.shape[2], side):
+            for d in range(depth):
+                west, east = x + border + d, x + side - border - d - 1  # pairs (west - 1, west), (east, east + 1)
+                north, south = y + border + d, y + side - border - d - 1
+                steps[d] += (across[y + lo: y + hi, west - 1].mean() + across[y + lo: y + hi, east].mean()
+                             + down[north - 1, x + lo: x + hi].mean() + down[south, x + lo: x + hi].mean()) / 4
+    return steps / (rgb.shape[1] // side * (rgb.shape[2] // side)) / base
 
 
 def junctions_alike(image: np.ndarray, side: int, border: int) -> float:
