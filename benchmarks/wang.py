@@ -100,9 +100,10 @@ CENTRE = 8
 
 
 def interior_steps(rgb: np.ndarray, side: int, border: int, exemplar: np.ndarray) -> np.ndarray:
-    """(side // 2 - border,) the mean step between neighbouring pixels, across each tile interior's boundary (d = 0:
-    the pair of its last border pixel and first interior pixel) and d pixels inside it: over every tile of a layout `rgb` (3, H, W) and its four sides
-    (the middle half of each, away from the corners), over the exemplar's (3, h, w) mean step."""
+    """(side // 2 - border,) the mean step between neighbouring pixels across each tile interior's boundary
+    (d = 0: the pair of its last border pixel and first interior pixel) and d pixels inside it: over every tile
+    of a layout `rgb` (3, H, W) and its four sides (the middle half of each, away from the corners), over the
+    exemplar's (3, h, w) mean step."""
     across = np.abs(np.diff(rgb[:3], axis=2)).mean(0)  # pair (x - 1, x) at index x - 1
     down = np.abs(np.diff(rgb[:3], axis=1)).mean(0)
     base = (np.abs(np.diff(exemplar[:3], axis=2)).mean() + np.abs(np.diff(exemplar[:3], axis=1)).mean()) / 2
