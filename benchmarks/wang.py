@@ -75,7 +75,7 @@ def main() -> None:
         extended = session.extend(ExtendSpec("right"))
         e = evaluate(session, deeptiling.from_array(extended.pixels), extended.original,
                      synthesized=extended.synthesized)
-        profile = interior_steps(session.material.rgb_of(image).numpy(), side, b, session.exemplar.cpu().numpy())
+        profile = interior_steps(session.material.rgb_of(image), side, b, session.exemplar.cpu())
         values = {"seam mean": w.seam_mean, "seam worst": w.seam_worst, "copy_tiles": copies,
                   "junctions alike": junctions_alike(image, side, b), "interior band": profile[BAND].mean(),
                   "interior centre": profile[max(BAND.stop, len(profile) - CENTRE):].mean(),
@@ -99,24 +99,24 @@ BAND = slice(3, 11)
 CENTRE = 8
 
 
-def interior_steps(rgb: np.ndarray, side: int, border: int, exemplar: np.ndarray) -> np.ndarray:
+def interior_steps(rgb, side: int, border: int, exemplar) -> np.ndarray:
     """(side // 2 - border,) the mean step between neighbouring pixels across each tile interior's boundary
     (d = 0: the pair of its last border pixel and first interior pixel) and d pixels inside it: over every tile
     of a layout `rgb` (3, H, W) and its four sides (the middle half of each, away from the corners), over the
-    exemplar's (3, h, w) mean step."""
-    across = np.abs(np.diff(rgb[:3], axis=2)).mean(0)  # pair (x - 1, x) at index x - 1
-    down = np.abs(np.diff(rgb[:3], axis=1)).mean(0)
-    base = (np.abs(np.diff(exemplar[:3], axis=2)).mean() + np.abs(np.diff(exemplar[:3], axis=1)).mean()) / 2
+    exemplar's (3, h, w) mean step. Each side is scored as `evaluate` scores a seam (`metrics.seam_band`), over
+    pairs reaching into the interior instead of SEAM_BAND around it."""
+    import torch
+    from deeptiling.metrics import Seam, seam_band, seam_baseline
+
+    rgb, exemplar = rgb[:3], exemplar[:3]
+    base = (seam_baseline(exemplar, "vertical") + seam_baseline(exemplar, "horizontal")) / 2
     lo, hi, depth = side // 4, side - side // 4, side // 2 - border
-    steps = np.zeros(depth)
-    for y in range(0, rgb.shape[1], side):
-        for x in range(0, rgb.shape[2], side):
-            for d in range(depth):
-                west, east = x + border + d, x + side - border - d - 1  # pairs (west - 1, west), (east, east + 1)
-                north, south = y + border + d, y + side - border - d - 1
-                steps[d] += (across[y + lo: y + hi, west - 1].mean() + across[y + lo: y + hi, east].mean()
-                             + down[north - 1, x + lo: x + hi].mean() + down[south, x + lo: x + hi].mean()) / 4
-    return steps / (rgb.shape[1] // side * (rgb.shape[2] // side)) / base
+    inward, outward = tuple(range(depth)), tuple(-d for d in range(depth))  # from the west / north, east / south
+    sides = [seam_band(rgb, Seam(orientation, near + at, along + lo, along + hi), base, offsets).mean(1)
+             for y in range(0, rgb.shape[1], side) for x in range(0, rgb.shape[2], side)
+             for orientation, near, along in (("vertical", x, y), ("horizontal", y, x))
+             for at, offsets in ((border, inward), (side - border, outward))]
+    return torch.stack(sides).mean(0).double().numpy()
 
 
 def junctions_alike(image: np.ndarray, side: int, border: int) -> float:
