@@ -11,9 +11,9 @@ from conftest import QUICK_CLI, TINY, record_schedules, save_tiny_weights, strip
 from deeptiling import DeeptilingError, Session, load, save
 from deeptiling.cli import main
 from deeptiling.config import WangSpec
-from deeptiling.events import TileFinished
-from deeptiling.wang import (BORDER, assemble, atlas_place, check_layout, complete_set, corner_blocks, edge_colours,
-                             random_layout)
+from deeptiling.events import TileFinished, TileStarted
+from deeptiling.wang import (BORDER, STRIP_DEPTH, assemble, atlas_place, check_layout, complete_set, corner_blocks,
+                             edge_colours, random_layout)
 
 
 def test_a_complete_set_has_every_combination_of_corner_colours():
@@ -75,11 +75,46 @@ def test_a_small_exemplar_still_gives_every_corner_a_block():
 
 
 @pytest.fixture(scope="module")
-def wang_set():
+def wang_run():
+    """A 2-colour set of 64 px tiles, and the windows its pieces were made in (`TileStarted.box`)."""
     from deeptiling.encoder import Encoder, random_weights
 
     session = Session(stripes(64, 64), dataclasses.replace(TINY, iterations=(3,)), Encoder(random_weights()))
-    return session.wang(WangSpec(colors=2, tile=(64, 64)))
+    started: list[TileStarted] = []
+    made = session.wang(WangSpec(colors=2, tile=(64, 64)),
+                        callback=lambda e: started.append(e) if isinstance(e, TileStarted) else None)
+    return made, [e.box for e in started]
+
+
+@pytest.fixture(scope="module")
+def wang_set(wang_run):
+    return wang_run[0]
+
+
+def test_edge_strips_are_made_in_windows_two_tiles_deep_and_interiors_in_a_tile(wang_run):
+    _, windows = wang_run
+    strip, deep = 64 + 2 * BORDER, 2 * 64  # along the edge: the tile and a corner block's halves at its ends
+    assert STRIP_DEPTH == 2 and len(windows) == 4 + 4 + 16  # (first, second) colour pairs across and down
+    assert windows[:4] == [(0, 0, strip, deep)] * 4 and windows[4:8] == [(0, 0, deep, strip)] * 4
+    assert windows[8:] == [(0, 0, 64, 64)] * 16
+
+
+def test_a_set_whose_strip_window_cannot_fit_in_memory_is_refused_before_work(encoder, monkeypatch):
+    from deeptiling.session import MEMORY_PER_VALUE
+
+    session = Session(stripes(64, 64), dataclasses.replace(TINY, iterations=(3,)), encoder)
+    scales = session._stages().scales
+    # 128 x 64 tiles: the strips across are 128 + 2B long, and every strip 2 x 64 deep
+    need = MEMORY_PER_VALUE * max(encoder.activations(128 // s, (128 + 2 * BORDER) // s, "pool4") for s in scales)
+    monkeypatch.setattr("deeptiling.session.available_memory", lambda device: need - 1)
+    started = []
+    with pytest.raises(DeeptilingError, match=rf"memory: synthesizing a {128 + 2 * BORDER}x128 canvas needs "
+                                              r"about .* GB on cpu, and .* GB is available; pass a smaller --tile"):
+        session.wang(WangSpec(tile=(128, 64)), callback=started.append)
+    assert not started
+    monkeypatch.setattr("deeptiling.session.available_memory", lambda device: need)
+    session.wang(WangSpec(tile=(128, 64)), callback=started.append)
+    assert started
 
 
 def test_tiles_with_one_corner_colour_share_that_corner_and_with_one_edge_colour_that_edge(wang_set):

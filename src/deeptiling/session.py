@@ -31,7 +31,7 @@ from .synthesis import (LAYER_WEIGHTS, REGION_FADE, SHIFT_LAYERS, DitherTerm, Hi
                         synthesized_box)
 from .material import Map, Material, as_material
 from .texture import Texture
-from .wang import BORDER, WangSet, complete_set, corner_blocks
+from .wang import BORDER, STRIP_DEPTH, WangSet, complete_set, corner_blocks
 from .weights import load_weights
 
 # Pixels of the guide beyond a guided tile synthesized with it and thrown away (`Windows`).
@@ -366,8 +366,15 @@ class Session:
         corners = complete_set(n)
         pairs = list(itertools.product(range(n), repeat=2))  # an edge's (first, second) corner colours
         total = 2 * len(pairs) + len(corners)
-        # The blocks too: a store of a set with coloured edges (before the sixteenth session) has none, and is refused.
-        fingerprint = self._fingerprint("wang", spec, exemplar=store.digest(exemplar), corners=store.digest(*blocks))
+        # An edge strip is the middle 2B of a window `depth` deep across the edge (`wang.STRIP_DEPTH`), synthesized
+        # between the corner blocks at its ends; the largest window of the set, checked before any work.
+        depth = STRIP_DEPTH * min(tw, th)
+        mid = depth // 2 - b
+        self.check_memory(max(tw, th) + 2 * b, depth, "pass a smaller --tile")
+        # The blocks too: a store of a set with coloured edges (before the sixteenth session) has none, and is
+        # refused; and the strips' depth (a tile before the thirty-fourth session).
+        fingerprint = self._fingerprint("wang", spec, exemplar=store.digest(exemplar), corners=store.digest(*blocks),
+                                        strip_depth=str(depth))
         job = store.open_job(location, fingerprint, resume, total) if location is not None else None
         synthesize = Windows(self, self.material, min(ew, eh), closed=True)
         indices = itertools.count()
@@ -384,11 +391,6 @@ class Session:
                 job.save_piece(index, pixels)
             callback(TileFinished(index, total, time.perf_counter() - t0))
             return pixels
-
-        # An edge strip is the middle 2B of a window `depth` deep across the edge, synthesized between the corner
-        # blocks at its ends: a 2B-deep window alone is too thin for the coarse stages, and came out as noise.
-        depth = min(tw, th)
-        mid = depth // 2 - b
 
         def strip(length: int, horizontal: bool, first: int, second: int) -> np.ndarray:
             pixels = np.zeros((depth, length + 2 * b, channels), dtype)

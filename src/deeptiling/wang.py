@@ -10,7 +10,7 @@ touching tiles share are made once and copied into every tile that has them:
 - each corner colour has a **corner block** (2B x 2B, one of the exemplar's most typical, `corner_blocks`),
   which sits, cut in four, at every tile corner of its colour, so wherever four tiles meet, the block is whole;
 - each pair of corner colours has an **edge strip** (2B across the edge, tile length + 2B along it): the two
-  corner blocks at its ends, its middle synthesized between them (inside a window as deep as a tile). A tile
+  corner blocks at its ends, its middle synthesized between them (inside a window two tiles deep). A tile
   takes the half of the strip on its side of the edge, so both tiles along an edge hold the two halves of one
   strip, which meet as they were synthesized;
 - each tile's **interior** (the tile less its B-pixel border) is synthesized inside the border its four corners
@@ -33,6 +33,13 @@ import numpy as np
 
 # Half-width of the border a tile shares with its neighbours: 2B across an edge must hold pool4's 2 x 2 cells.
 BORDER = 16
+# Depth of the window an edge strip is the middle of, in tiles (`Session.wang`); a strip 2B deep alone is too thin
+# for the coarse stages, and came out as noise. Measured: in a window a tile deep, which knows only the two corner
+# blocks, a strip's middle came out 1.2-1.3x as rough as the exemplar at 2.7-3.6x the loss of one two tiles deep,
+# more iterations or another init changing neither, and each interior continued that speckle from its border.
+# Two tiles deep, over ten textures: joins 1.23 mean and 1.60 worst against 1.34 and 2.10, gram 2.95x an extend
+# tile's against 4.53x, for 1.3x the cost (docs/benchmarks.md, "Edge strips two tiles deep").
+STRIP_DEPTH = 2
 CORNERS = ("northwest", "northeast", "southeast", "southwest")
 SIDES = ("north", "east", "south", "west")
 
