@@ -35,7 +35,7 @@ import numpy as np
 BORDER = 16
 # Depth of the window an edge strip is the middle of, in tiles (`Session.wang`); a strip 2B deep alone is too thin
 # for the coarse stages, and came out as noise. Measured: in a window a tile deep, which knows only the two corner
-# blocks, a strip's middle came out 1.2-1.3x as rough as the exemplar at 2.7-3.6x the loss of one two tiles deep,
+# blocks, a strip's middle came out 1.2-1.3x as rough as the exemplar at 2.6-3.0x the loss of one two tiles deep,
 # more iterations or another init changing neither, and each interior continued that speckle from its border.
 # Two tiles deep, over ten textures: joins 1.23 mean and 1.60 worst against 1.34 and 2.10, gram 2.95x an extend
 # tile's against 4.53x, for 1.3x the cost (docs/benchmarks.md, "Edge strips two tiles deep").
