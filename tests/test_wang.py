@@ -103,9 +103,8 @@ def test_a_set_whose_strip_window_cannot_fit_in_memory_is_refused_before_work(en
     from deeptiling.session import MEMORY_PER_VALUE
 
     session = Session(stripes(64, 64), dataclasses.replace(TINY, iterations=(3,)), encoder)
-    scales = session._stages().scales
-    # 128 x 64 tiles: the strips across are 128 + 2B long, and every strip 2 x 64 deep
-    need = MEMORY_PER_VALUE * max(encoder.activations(128 // s, (128 + 2 * BORDER) // s, "pool4") for s in scales)
+    # 128 x 64 tiles: the strips across are 128 + 2B long, and every strip 2 x 64 deep (TINY: one stage, to pool4)
+    need = MEMORY_PER_VALUE * encoder.activations(128, 128 + 2 * BORDER, "pool4")
     monkeypatch.setattr("deeptiling.session.available_memory", lambda device: need - 1)
     started = []
     with pytest.raises(DeeptilingError, match=rf"memory: synthesizing a {128 + 2 * BORDER}x128 canvas needs "
