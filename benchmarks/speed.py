@@ -11,7 +11,8 @@ texture and at the end of the run, and the median of those is used (one run meas
 start to exit, over that unit.
 
 For each shared texture (a centre crop of --size, alpha dropped), each version runs
-`deeptiling extend CROP -o OUT -q` in its own process (PYTHONPATH set to that version's src/); its peak RSS
+`deeptiling extend CROP -o OUT -q` in its own process, through that version's entry point (`python -m
+deeptiling`, or `python -m deeptiling.cli` where it has none), PYTHONPATH set to its src/; its peak RSS
 is the child's; with --repeat N each version runs N times per texture, every other round in the reverse order,
 and the fastest run (and the highest peak RSS) is kept. The peer is Embark's `texture-synthesis` CLI, extending
 by `--inpaint` with the original as the example. Every output is then scored by this checkout's `evaluate`
@@ -65,7 +66,9 @@ def deeptiling_cmd(src: Path, args: list[str]) -> tuple[list[str], dict]:
     # (this workplace sets it), every process compiled deeptiling's modules again, about 0.2 s of each job.
     env = {key: value for key, value in os.environ.items() if key != "PYTHONDONTWRITEBYTECODE"}
     env["PYTHONPATH"] = str(src)
-    return [sys.executable, "-m", "deeptiling.cli", *args], env
+    # the command's own entry point, which sets up the process first; older versions had none but the CLI's
+    entry = "deeptiling" if (src / "deeptiling" / "__main__.py").exists() else "deeptiling.cli"
+    return [sys.executable, "-m", entry, *args], env
 
 
 def peer_extend(crop: Path, out: Path, work: Path) -> tuple[float, float]:
