@@ -29,19 +29,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 from common import reference_seconds, textures, variant
+from speed import REPO, deeptiling_cmd
 from deeptiling.evaluation import evaluate
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
@@ -94,10 +91,10 @@ def main() -> None:
         session = deeptiling.Session(deeptiling.load(exemplar), deeptiling.Options(device="cpu"))
         for name, (src, flags) in versions.items():
             out = args.out / f"{label}_{name}.png"
-            env = {**os.environ, "PYTHONPATH": str(src)}
+            cmd, env = deeptiling_cmd(src, ["grow", str(exemplar), "--size", f"{k * n}x{k * n}", "--anchor",
+                                            args.anchor, "-o", str(out), "-q", *flags])
             start = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "deeptiling.cli", "grow", str(exemplar), "--size", f"{k * n}x{k * n}",
-                            "--anchor", args.anchor, "-o", str(out), "-q", *flags], env=env, check=True)
+            subprocess.run(cmd, env=env, check=True)
             seconds = time.perf_counter() - start
             e = tile_scores(out, exemplar, n)
             at = statistics.median(s["at_seam"] for s in e["seams"])
@@ -162,9 +159,9 @@ INSIDE = 16  # and those left out of the "inside" gram and swd
 
 def tile_scores(image: Path, exemplar: Path, n: int) -> dict:
     """`deeptiling evaluate IMAGE --exemplar EXEMPLAR --tile NxN --json` by this checkout: every tile border."""
-    scored = subprocess.run([sys.executable, "-m", "deeptiling.cli", "evaluate", str(image), "--exemplar",
-                             str(exemplar), "--tile", f"{n}x{n}", "--json"], capture_output=True, text=True,
-                            env={**os.environ, "PYTHONPATH": str(REPO / "src")}, check=True)
+    cmd, env = deeptiling_cmd(REPO / "src", ["evaluate", str(image), "--exemplar", str(exemplar), "--tile",
+                                             f"{n}x{n}", "--json"])
+    scored = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
     return json.loads(scored.stdout)
 
 
