@@ -1,11 +1,16 @@
-"""What the benchmarks share: the shared textures they run on, the unit of cost, and their Markdown tables."""
+"""What the benchmarks share: the shared textures they run on, the unit of cost, running a version of the
+command and timing it, and their Markdown tables."""
 
 from __future__ import annotations
 
+import os
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
+REPO = Path(__file__).resolve().parents[1]
 SKIP = ("mask", "bricks")  # the inpainting mask, and the texture with a hole (a fill benchmark)
 
 
@@ -76,3 +81,28 @@ def reference_seconds() -> float:
 
     once()
     return statistics.median(once() for _ in range(5))
+
+
+def timed(cmd: list[str], env: dict | None = None) -> tuple[float, float]:
+    """Run `cmd`; (wall seconds from process start to exit, the child's peak RSS in MB)."""
+    start = time.perf_counter()
+    done = subprocess.run(["/usr/bin/env", "python3", "-c", _RSS, *cmd], capture_output=True, text=True, env=env)
+    seconds = time.perf_counter() - start
+    if done.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)}: {done.stderr.strip().splitlines()[-1:]}")
+    return seconds, float(done.stdout.strip().splitlines()[-1])
+
+
+# A tiny parent that runs the command and prints its peak RSS (ru_maxrss of the children, in MB).
+_RSS = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:]); "
+        "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024); sys.exit(r.returncode)")
+
+
+def deeptiling_cmd(src: Path, args: list[str]) -> tuple[list[str], dict]:
+    # Bytecode caches are written and used, as in an installed package: where PYTHONDONTWRITEBYTECODE is set
+    # (this workplace sets it), every process compiled deeptiling's modules again, about 0.2 s of each job.
+    env = {key: value for key, value in os.environ.items() if key != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPATH"] = str(src)
+    # the command's own entry point, which sets up the process first; older versions had none but the CLI's
+    entry = "deeptiling" if (src / "deeptiling" / "__main__.py").exists() else "deeptiling.cli"
+    return [sys.executable, "-m", entry, *args], env

@@ -36,8 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import reference_seconds, textures, variant
-from speed import REPO, deeptiling_cmd
+from common import REPO, deeptiling_cmd, reference_seconds, textures, variant
 from deeptiling.evaluation import evaluate
 
 

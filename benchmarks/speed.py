@@ -32,43 +32,16 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-from common import centre_crop, reference_seconds, table, textures, variant
+from common import REPO, centre_crop, deeptiling_cmd, reference_seconds, table, textures, timed, variant
 from extend import tile_profile
 
-REPO = Path(__file__).resolve().parents[1]
 METRICS = ("seconds", "cost", "rss_mb", "gram", "swd", "lbp", "detail", "seam", "at_seam", "bridge")
 # The pairs of columns the seam correction's 2 px bridge spans (`poisson.UNTRUSTED`): the pair at the seam and
 # the two after it. Their mean step over the exemplar's (`bridge`) shows a bridge smoother than the texture,
 # which the band seam, the worst pair beside the seam, cannot (docs/benchmarks.md, "The 2 px bridge").
 BRIDGE_PAIRS = (0, 1, 2)
-
-
-def timed(cmd: list[str], env: dict | None = None) -> tuple[float, float]:
-    """Run `cmd`; (wall seconds from process start to exit, the child's peak RSS in MB)."""
-    start = time.perf_counter()
-    done = subprocess.run(["/usr/bin/env", "python3", "-c", _RSS, *cmd], capture_output=True, text=True, env=env)
-    seconds = time.perf_counter() - start
-    if done.returncode != 0:
-        raise SystemExit(f"{' '.join(cmd)}: {done.stderr.strip().splitlines()[-1:]}")
-    return seconds, float(done.stdout.strip().splitlines()[-1])
-
-
-# A tiny parent that runs the command and prints its peak RSS (ru_maxrss of the children, in MB).
-_RSS = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:]); "
-        "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024); sys.exit(r.returncode)")
-
-
-def deeptiling_cmd(src: Path, args: list[str]) -> tuple[list[str], dict]:
-    # Bytecode caches are written and used, as in an installed package: where PYTHONDONTWRITEBYTECODE is set
-    # (this workplace sets it), every process compiled deeptiling's modules again, about 0.2 s of each job.
-    env = {key: value for key, value in os.environ.items() if key != "PYTHONDONTWRITEBYTECODE"}
-    env["PYTHONPATH"] = str(src)
-    # the command's own entry point, which sets up the process first; older versions had none but the CLI's
-    entry = "deeptiling" if (src / "deeptiling" / "__main__.py").exists() else "deeptiling.cli"
-    return [sys.executable, "-m", entry, *args], env
 
 
 def peer_extend(crop: Path, out: Path, work: Path) -> tuple[float, float]:

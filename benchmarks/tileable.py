@@ -31,8 +31,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from common import centre_crop, reference_seconds, table, textures, variant  # noqa: E402
-from speed import REPO, deeptiling_cmd, timed  # noqa: E402
+from common import REPO, centre_crop, deeptiling_cmd, reference_seconds, table, textures, timed, variant  # noqa: E402
 
 
 def interior_band(rgb, orientation: str) -> float:
