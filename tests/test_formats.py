@@ -55,6 +55,33 @@ def test_planar_and_foreign_tiffs_are_read(tmp_path):
     assert load(tmp_path / "palette.tif").pixels.shape == (40, 36, 3)
 
 
+def test_files_of_several_images_are_refused_but_previews_and_mpo_are_not(tmp_path):
+    # Each had been read as its first page or frame without a word. Its own generator: the module's draws
+    # stay those of the tests after it.
+    rng = np.random.default_rng(1)
+    frames = [Image.fromarray(rng.integers(0, 256, (40, 36, 3), np.uint8)) for _ in range(3)]
+    for name in ("a.gif", "a.png", "a.webp", "palette.tif"):  # the TIFF through Pillow (a palette)
+        first = [f.convert("P") for f in frames] if name == "palette.tif" else frames
+        first[0].save(tmp_path / name, save_all=True, append_images=first[1:])
+        with pytest.raises(DeeptilingError, match=f"{name}: holds 3 images .pages or frames., expected one"):
+            load(tmp_path / name)
+    with tifffile.TiffWriter(tmp_path / "pages.tif") as tif:
+        for _ in range(2):
+            tif.write(np.asarray(frames[0]), photometric="rgb")
+    with pytest.raises(DeeptilingError, match="pages.tif: holds 2 images"):
+        load(tmp_path / "pages.tif")
+    original = rng.integers(0, 65536, (40, 36, 3), np.uint16)
+    with tifffile.TiffWriter(tmp_path / "preview.tif") as tif:
+        tif.write(original, photometric="rgb")
+        tif.write(original[::2, ::2], photometric="rgb", subfiletype=tifffile.FILETYPE.REDUCEDIMAGE)
+    assert np.array_equal(load(tmp_path / "preview.tif").pixels, original)
+    frames[0].save(tmp_path / "camera.jpg", save_all=True, append_images=frames[1:2], format="MPO")
+    assert Image.open(tmp_path / "camera.jpg").n_frames == 2
+    assert load(tmp_path / "camera.jpg").pixels.shape == (40, 36, 3)
+    frames[0].save(tmp_path / "still.gif")  # one frame is an image
+    assert load(tmp_path / "still.gif").pixels.shape == (40, 36, 3)
+
+
 def test_signed_and_fp64_tiffs_are_read_or_refused_by_their_values(tmp_path):
     # Pillow opens neither signed colour nor fp64; they had been refused as "not an image deeptiling can read".
     colour = RNG.integers(0, 3000, (40, 36, 3)).astype(np.int16)

@@ -178,6 +178,14 @@ def _check_pixels(path: Path, width: int, height: int, max_pixels: int | None) -
         raise _bomb(path, max_pixels)
 
 
+def _check_single(path: Path, images: int) -> None:
+    """Refuse a file of several images (a multi-page TIFF, an animated GIF, PNG or WebP): which one is the
+    texture is the user's to say, and the first alone had been read without a word."""
+    if images > 1:
+        raise DeeptilingError(f"{path}: holds {images} images (pages or frames), expected one; save the one to "
+                              "use as a file of its own (a PNG, say)")
+
+
 def _bomb(path: Path, max_pixels: int | None) -> DeeptilingError:
     return DeeptilingError(f"{path}: more than {max_pixels} pixels, refused as a possible decompression bomb; "
                            "raise the limit with --max-pixels if you trust the file")
@@ -190,6 +198,8 @@ def _read_pillow(path: Path, max_pixels: int | None) -> np.ndarray:
         warnings.simplefilter("error", Image.DecompressionBombWarning)
         with Image.open(path) as image:
             _check_pixels(path, image.width, image.height, max_pixels)
+            if image.format != "MPO":  # a camera's MPO JPEG: the photo, then its own previews or depth views
+                _check_single(path, getattr(image, "n_frames", 1))
             if image.format == "PNG" and any(";16" in str(t.args) for t in image.tile) and \
                     image.mode in ("LA", "RGB", "RGBA"):
                 import imagecodecs  # Pillow would cut 16-bit colour to 8 bits
@@ -218,12 +228,13 @@ def _from_pil(image: Image.Image) -> np.ndarray:
 
 
 def _read_tiff(path: Path, max_pixels: int | None) -> np.ndarray | None:
-    """A TIFF's first image through tifffile, or None for the kinds Pillow converts better (palette, CMYK,
+    """A single-image TIFF through tifffile, or None for the kinds Pillow converts better (palette, CMYK,
     YCbCr, bilevel). Signed integers and fp64 come back as stored, for `texture.from_array` to take or refuse
     by their values (Pillow opens neither signed colour nor fp64, and its refusal read as "not an image")."""
     import tifffile
 
     with tifffile.TiffFile(path) as tif:
+        _check_single(path, sum(1 for p in tif.pages if not p.is_reduced))  # reduced ones: previews of the first
         page = tif.pages.first
         if page.photometric not in (tifffile.PHOTOMETRIC.MINISBLACK, tifffile.PHOTOMETRIC.RGB) or \
                 page.bitspersample not in (8, 16, 32, 64) or page.sampleformat not in (1, 2, 3):
