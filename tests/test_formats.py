@@ -108,6 +108,11 @@ def test_exr_with_other_channels_is_refused_naming_them(tmp_path):
     with OpenEXR.File({}, {"height": plane + 2}) as exr:  # one channel of any name is a grey map
         exr.write(str(tmp_path / "height.exr"))
     assert load(tmp_path / "height.exr").pixels.shape == (40, 40, 1)
+    beauty = np.stack([plane + i for i in range(3)], axis=2)  # a render's passes: the first part is read
+    parts = [OpenEXR.Part({}, {c: beauty[..., i].copy() for i, c in enumerate("RGB")}, name="beauty"),
+             OpenEXR.Part({}, {"Z": plane}, name="depth")]
+    OpenEXR.File(parts).write(str(tmp_path / "passes.exr"))
+    assert np.array_equal(load(tmp_path / "passes.exr").pixels, beauty)
 
 
 def test_large_exr_and_tiff_are_refused_as_bombs(tmp_path):
