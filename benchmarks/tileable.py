@@ -5,7 +5,8 @@
 
 For each shared texture (a centre crop of SIZE, alpha dropped): `deeptiling tileable` with the default --keep,
 in its own process, laid out 2 x 2 and scored with `evaluate` on the two wrap seams (the band's worst pair, as
-everywhere), and `Session.extend` to the right, scored as usual. The table gives both seams, the tileable band's
+everywhere) and on the sides of the kept part (`metrics.tileable_seams`; their worst is given), and
+`Session.extend` to the right, scored as usual. The table gives both seams, the tileable band's
 gram, swd and lbp over the extend tile's (goal: seams <= 1.2, ratios <= 1.5), its gram and swd over those of the
 input's own pixels in the same band (what the border the band replaces scores: a band is a strip of the
 texture, not a whole one, and may hold other colours than the whole), the band's `detail`, and costs in
@@ -61,7 +62,7 @@ def main() -> None:
     from deeptiling import ExtendSpec, Options, Session
     from deeptiling.encoder import Encoder
     from deeptiling.evaluation import evaluate
-    from deeptiling.metrics import wrap_seams
+    from deeptiling.metrics import tileable_seams, wrap_seams
     from deeptiling.weights import load_weights
 
     args.out.mkdir(parents=True, exist_ok=True)
@@ -73,8 +74,8 @@ def main() -> None:
     print(f"reference evaluation: {unit:.3f} s\n")
     encoder = Encoder(load_weights("normalized"))
     rows = []
-    ratios = {name: {key: [] for key in ("seam", "seam / interior", "gram", "swd", "lbp", "gram / input's",
-                                         "swd / input's", "detail", "cost tileable", "cost extend")}
+    ratios = {name: {key: [] for key in ("seam", "seam / interior", "kept sides", "gram", "swd", "lbp",
+                                         "gram / input's", "swd / input's", "detail", "cost tileable", "cost extend")}
               for name in versions}
     work = Path(tempfile.mkdtemp(prefix="deeptiling-tileable-"))
     paths = [p for p in textures(args.folder) if args.only is None or p.stem in args.only.split(",")]
@@ -104,27 +105,30 @@ def main() -> None:
                 four = np.tile(tiled, (2, 2, 1))
                 deeptiling.save(four, args.out / f"{path.stem}_{name}_2x2.png")
                 t = evaluate(session, deeptiling.from_array(four), (0, 0, side, side),
-                             synthesized=np.tile(synthesized, (2, 2)), seams=wrap)
-                seams = [s.score for s in t.seams]
+                             synthesized=np.tile(synthesized, (2, 2)), seams=tileable_seams(synthesized))
+                seams = [s.score for s in t.seams[:len(wrap)]]
+                kept = max((s.score for s in t.seams[len(wrap):]), default=float("nan"))
                 ratio = {"gram": t.gram / e.gram, "swd": t.swd / e.swd, "lbp": t.lbp / e.lbp,
                          "gram / input's": t.gram / own.gram, "swd / input's": t.swd / own.swd}
                 measured = ratios[name]
                 measured["seam"].append(max(seams))
                 measured["seam / interior"].append(max(a / b for a, b in zip(seams, interior)))
+                measured["kept sides"].append(kept)
                 measured["detail"].append(t.detail)
                 for k, v in ratio.items():
                     measured[k].append(v)
                 measured["cost tileable"].append(seconds / unit)
                 measured["cost extend"].append(extend_seconds / unit)
-                scores = (*seams, *interior, e.seam_worst, *ratio.values(), t.detail)
+                scores = (*seams, *interior, kept, e.seam_worst, *ratio.values(), t.detail)
                 rows.append([path.stem, name, *(f"{v:.2f}" for v in scores), f"{seconds / unit:.0f}",
                              f"{extend_seconds / unit:.0f}"])
             print(f"{path.name} done", file=sys.stderr, flush=True)
     finally:
         shutil.rmtree(work)
     table(["texture", "code", "wrap seam, vertical", "wrap seam, horizontal", "interior, vertical",
-           "interior, horizontal", "extend seam (worst)", "gram / extend's", "swd / extend's", "lbp / extend's",
-           "gram / input band's", "swd / input band's", "detail (tileable)", "cost tileable", "cost extend"], rows)
+           "interior, horizontal", "kept sides (worst)", "extend seam (worst)", "gram / extend's", "swd / extend's",
+           "lbp / extend's", "gram / input band's", "swd / input band's", "detail (tileable)", "cost tileable",
+           "cost extend"], rows)
     print()
     table(["code", "measure", "median", "worst"],
           [[name, k, f"{statistics.median(v):.2f}", f"{max(v):.2f}"]

@@ -9,7 +9,7 @@ from conftest import TINY, stripes
 from deeptiling import DeeptilingError, Session, from_array
 from deeptiling.metrics import (Seam, band_offsets, boundary_band, box_seams, chi_square, copy_between_tiles,
                                 copy_fraction, detail, find_exemplar, lbp_distance, roughness, seam_band, seam_baseline,
-                                seam_continuity, seam_score, sliced_wasserstein, spectrum_distance,
+                                seam_continuity, seam_score, sliced_wasserstein, spectrum_distance, tileable_seams,
                                 unit_directions)
 from deeptiling.evaluation import evaluate, swd
 
@@ -147,6 +147,39 @@ def test_box_seams_are_the_sides_bordering_valid_pixels():
     assert (seam.orientation, seam.at, seam.start, seam.end) == ("vertical", 50, 0, 100)
     valid[:, 50:] = False
     assert box_seams((0, 0, 50, 100), valid) == []
+
+
+def test_tileable_seams_are_the_wraps_and_the_kept_parts_sides():
+    synthesized = np.ones((40, 48), bool)
+    assert [(s.name, s.orientation, s.at, s.start, s.end) for s in tileable_seams(synthesized)] == [
+        ("wrap vertical", "vertical", 48, 0, 80), ("wrap horizontal", "horizontal", 40, 0, 96)]  # keep 0
+    synthesized[5:35, 6:42] = False
+    assert [(s.name, s.orientation, s.at, s.start, s.end) for s in tileable_seams(synthesized)][2:] == [
+        ("kept left", "vertical", 54, 45, 75), ("kept right", "vertical", 42, 5, 35),  # in the bottom-right copy
+        ("kept top", "horizontal", 45, 54, 90), ("kept bottom", "horizontal", 35, 6, 42)]  # and the top-left
+    synthesized[5:35] = False  # kept across the whole width: its left and right sides are the wrap itself
+    assert [s.name for s in tileable_seams(synthesized)] == ["wrap vertical", "wrap horizontal", "kept top",
+                                                             "kept bottom"]
+
+
+def test_a_band_that_breaks_where_it_meets_the_kept_part_scores_there():
+    # A periodic field tiles seamlessly; with its band taken from another field, the copies still meet
+    # seamlessly (the band is periodic too) but the kept part's sides are cuts.
+    def periodic(seed):
+        noise = np.random.default_rng(seed).standard_normal((64, 64, 3))
+        field = ndimage.gaussian_filter(noise, (2, 2, 0), mode="wrap")
+        return from_array(((field - field.min()) / (field.max() - field.min()) * 255).astype(np.uint8))
+
+    kept, other = periodic(1), periodic(2)
+    synthesized = np.ones((64, 64), bool)
+    synthesized[8:56, 8:56] = False
+    mixed = np.where(synthesized[..., None], other.pixels, kept.pixels)
+    wanted = np.tile(synthesized, (2, 2))
+    for image, kept_sides in ((kept.pixels, (0.5, 1.5)), (mixed, (3, 99))):
+        rgb = from_array(np.tile(image, (2, 2, 1))).rgb()
+        scores = {s.name: seam_score(rgb, s, kept.rgb(), wanted) for s in tileable_seams(synthesized)}
+        assert scores["wrap vertical"] < 1.5 and scores["wrap horizontal"] < 1.5 and len(scores) == 6
+        assert all(kept_sides[0] < v < kept_sides[1] for k, v in scores.items() if k.startswith("kept")), scores
 
 
 def test_sliced_wasserstein_by_hand():

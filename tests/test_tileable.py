@@ -108,7 +108,7 @@ def test_a_material_is_made_tileable_together(encoder):
     assert np.array_equal(result.maps[1][6:42, 6:42], maps["normal"][6:42, 6:42])
 
 
-def test_tileable_through_the_cli_scores_the_seams_of_four_copies(tmp_path, capsys):
+def test_tileable_through_the_cli_scores_the_seams_of_four_copies_and_of_the_kept_part(tmp_path, capsys):
     save(stripes(48, 48), tmp_path / "wall.png")
     weights = save_tiny_weights(tmp_path / "tiny.pth")
     argv = ["tileable", str(tmp_path / "wall.png"), "-o", str(tmp_path / "t.png"), "--weights", weights,
@@ -116,7 +116,8 @@ def test_tileable_through_the_cli_scores_the_seams_of_four_copies(tmp_path, caps
             "--json"]
     assert main(argv) == 0
     data = json.loads(capsys.readouterr().out)
-    assert [s["name"] for s in data["seams"]] == ["wrap vertical", "wrap horizontal"]
+    assert [s["name"] for s in data["seams"]] == ["wrap vertical", "wrap horizontal", "kept left", "kept right",
+                                                  "kept top", "kept bottom"]
     assert data["size"] == [96, 96]
     assert load(tmp_path / "t.png").pixels.shape == (48, 48, 3)
     assert main(argv[:-1] + ["--keep", "1.5"]) == 2

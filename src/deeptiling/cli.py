@@ -294,7 +294,7 @@ def _run_extend(args: argparse.Namespace) -> int:
 
 
 def _run_tileable(args: argparse.Namespace) -> int:
-    from .metrics import wrap_seams
+    from .metrics import tileable_seams
     from .session import Session
 
     spec = build_options(TileableSpec, args)
@@ -310,10 +310,10 @@ def _run_tileable(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"wrote {_listed(outs)} ({width}x{height}, tiles with itself); loss {result.loss:.3e}; "
               f"{result.seconds:.1f} s", file=sys.stderr if args.json else sys.stdout)
-    if args.report or args.json:  # scored as four copies, 2 x 2: the seams are where the copies meet
+    if args.report or args.json:  # scored as four copies, 2 x 2: where they meet, and the kept part's sides
         made = [texture.from_array(np.tile(p, (2, 2, 1))) for p in result.maps or (result.pixels,)]
         _evaluate_result(args, session, made, np.tile(result.synthesized, (2, 2)), result.seconds,
-                         region=result.original, seams=wrap_seams(width, height))
+                         region=result.original, seams=tileable_seams(result.synthesized))
     return EXIT_OK
 
 

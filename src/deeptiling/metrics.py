@@ -256,6 +256,26 @@ def wrap_seams(width: int, height: int) -> list[Seam]:
             Seam("horizontal", height, 0, 2 * width, "wrap horizontal")]
 
 
+def tileable_seams(synthesized: np.ndarray) -> list[Seam]:
+    """The seams of a tileable texture laid out 2 x 2, `synthesized` (H, W) one copy's new pixels: where the
+    copies meet (`wrap_seams`), and the sides of the part it kept, where that part meets the band made around
+    it (the left and top sides in the bottom-right copy, the others in the top-left one, so that none lies at
+    the picture's edge). A band made to join across the wrap can still break where it meets what it continues
+    (with the region term it did: docs/benchmarks.md, "The tileable band's two probes"), and a line there must
+    count as one at the wrap does."""
+    height, width = synthesized.shape
+    seams = wrap_seams(width, height)
+    rows, cols = np.flatnonzero((~synthesized).any(1)), np.flatnonzero((~synthesized).any(0))
+    if len(rows):
+        (x0, x1), (y0, y1) = (int(cols[0]), int(cols[-1]) + 1), (int(rows[0]), int(rows[-1]) + 1)
+        sides = [Seam("vertical", x0 + width, y0 + height, y1 + height, "kept left"),
+                 Seam("vertical", x1, y0, y1, "kept right"),
+                 Seam("horizontal", y0 + height, x0 + width, x1 + width, "kept top"),
+                 Seam("horizontal", y1, x0, x1, "kept bottom")]
+        seams += [s for s, inside in zip(sides, (x0 > 0, x1 < width, y0 > 0, y1 < height)) if inside]
+    return seams
+
+
 def grid_seams(tiles, exemplar_box, synthesized: np.ndarray) -> list[Seam]:
     """Every side shared by two cells of a tiled result (its tiles and the exemplar's box), each named after
     the tile it belongs to, where at least one side of it was synthesized."""

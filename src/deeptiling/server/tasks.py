@@ -16,7 +16,7 @@ from ..config import ExtendSpec, FillSpec, GrowSpec, Options, TileableSpec
 from ..encoder import Encoder
 from ..errors import DeeptilingError, InvalidParameter, invalid, one_line
 from ..evaluation import evaluate
-from ..metrics import grid_seams, wrap_seams
+from ..metrics import grid_seams, tileable_seams
 from ..report import render
 from ..session import Session
 from ..texture import Texture, from_array
@@ -157,11 +157,10 @@ class Tasks:
     def _tileable(self, texture: Texture, request: JobRequest, report: Report) -> Made:
         session = self._session(texture)
         result = session.tileable(request.spec, report)
-        height, width = result.pixels.shape[:2]
-        four = from_array(np.tile(result.pixels, (2, 2, 1)))  # scored where the copies meet
+        four = from_array(np.tile(result.pixels, (2, 2, 1)))  # scored where the copies meet, and the kept sides
         return Made(result.pixels, "tileable", session, four,
                     dict(region=result.original, synthesized=np.tile(result.synthesized, (2, 2)),
-                         seams=wrap_seams(width, height)), result.seconds)
+                         seams=tileable_seams(result.synthesized)), result.seconds)
 
     def _grow(self, texture: Texture, request: JobRequest, report: Report) -> Made:
         session = self._session(texture)
