@@ -261,7 +261,7 @@ def tileable_seams(synthesized: np.ndarray) -> list[Seam]:
     copies meet (`wrap_seams`), and the sides of the part it kept, where that part meets the band made around
     it (the left and top sides in the bottom-right copy, the others in the top-left one, so that none lies at
     the picture's edge). A band made to join across the wrap can still break where it meets what it continues
-    (with the region term it did: docs/benchmarks.md, "The tileable band's two probes"), and a line there must
+    (with the region term it did: docs/benchmarks.md, "The tileable band's three probes"), and a line there must
     count as one at the wrap does."""
     height, width = synthesized.shape
     seams = wrap_seams(width, height)
