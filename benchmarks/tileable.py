@@ -6,8 +6,8 @@
 For each shared texture (a centre crop of SIZE, alpha dropped): `deeptiling tileable` with the default --keep,
 in its own process, laid out 2 x 2 and scored with `evaluate` on the two wrap seams (the band's worst pair, as
 everywhere) and on the sides of the kept part (`metrics.tileable_seams`; their worst is given), and
-`Session.extend` to the right, scored as usual. The table gives both seams, the tileable band's
-gram, swd and lbp over the extend tile's (goal: seams <= 1.2, ratios <= 1.5), its gram and swd over those of the
+`Session.extend` to the right, scored as usual. The table gives both seams, the tileable band's gram, swd and
+lbp over the extend tile's (goal: seams <= 1.2, ratios <= 1.5), its gram and swd over those of the
 input's own pixels in the same band (what the border the band replaces scores: a band is a strip of the
 texture, not a whole one, and may hold other colours than the whole), the band's `detail`, and costs in
 reference evaluations. Beside the seams, what the exemplar's own interior scores on the same band measure: the
@@ -106,8 +106,8 @@ def main() -> None:
                 deeptiling.save(four, args.out / f"{path.stem}_{name}_2x2.png")
                 t = evaluate(session, deeptiling.from_array(four), (0, 0, side, side),
                              synthesized=np.tile(synthesized, (2, 2)), seams=tileable_seams(synthesized))
-                seams = [s.score for s in t.seams[:len(wrap)]]
-                kept = max((s.score for s in t.seams[len(wrap):]), default=float("nan"))
+                seams = [s.score for s in t.seams if s.name.startswith("wrap")]  # vertical, then horizontal
+                kept = max((s.score for s in t.seams if s.name.startswith("kept")), default=float("nan"))
                 ratio = {"gram": t.gram / e.gram, "swd": t.swd / e.swd, "lbp": t.lbp / e.lbp,
                          "gram / input's": t.gram / own.gram, "swd / input's": t.swd / own.swd}
                 measured = ratios[name]
